@@ -1,0 +1,1 @@
+"""Analysis of runs: summaries, metrics (and, later, replay and reports)."""

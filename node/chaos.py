@@ -1,0 +1,179 @@
+"""Chaos all-to-all (Landsiedel et al., SenSys 2013) as a sans-I/O slot protocol.
+
+Rules, from the original code (olafland/chaos ``chaos.c``; iot-chalmers/a2-synchrotron):
+- Rounds start every period on a known slot; slot 0's transmitter is the initiator, everyone
+  else listens and never transmits before its first good reception (it has not joined).
+- A packet carries a flags bitfield (one bit per node: "my contribution is in here") and the
+  application's payload. On a good reception the node merges (flags OR, payload by the
+  application's merge operator) and transmits in the next slot only if there was new
+  information: the flags differed in either direction (the original rule) or the merged
+  payload differs from the received or the local one (so that merge operators whose payload
+  is not a function of the flags, like dynamic bidding, still spread).
+- Timeout: after each of its own transmissions a node arms a timer of 3..7 slots, drawn from its
+  own seeded stream; a good reception cancels it; if it expires the node retransmits.
+- Completion: all flags set. From then on every good reception is answered by a transmission;
+  after N_TX_COMPLETE (5) of those (timeouts do not count) the radio goes off for the round.
+- Hard cap: ``max_slots`` per round (127 under Cooja in a2-synchrotron); then radio off.
+
+Frame (8-byte header, as the paper's Chaos implementation)::
+
+    0xC5 | app id | round (u16) | slot (u16) | flags length | 0x01 if complete
+    flags (little-endian bit i = node i) | payload (application-encoded)
+
+The application is a :class:`ChaosApp`: initial value per round, merge, encode, decode.
+"""
+
+from __future__ import annotations
+
+import random
+import struct
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from .radio import Outcome, Rx
+from .scenario import ChaosConfig
+from .shim import Action
+from .wire import LISTEN, OFF, TX
+
+FRAME_TYPE = 0xC5
+_HDR = struct.Struct(">BBHHBB")
+HEADER_BYTES = _HDR.size  # 8
+
+
+class ChaosApp(Protocol):
+    app_id: int
+
+    def initial(self, round_no: int) -> Any: ...
+    def merge(self, local: Any, received: Any) -> Any: ...
+    def encode(self, value: Any) -> bytes: ...
+    def decode(self, data: bytes) -> Any: ...  # raises ValueError on garbage
+
+
+@dataclass
+class RoundState:
+    round: int
+    start: int
+    flags: int
+    value: Any
+    joined: bool
+    tx_next: bool
+    complete: bool = False
+    complete_slot: int | None = None
+    timeout_at: int | None = None
+    n_tx_complete: int = 0
+    final_done: bool = False
+    off_slot: int | None = None
+    bad_frames: int = 0
+
+
+class Chaos:
+    def __init__(self, node: int, n_nodes: int, cfg: ChaosConfig, app: ChaosApp, rng: random.Random):
+        self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng
+        self.full = (1 << n_nodes) - 1
+        self.flags_len = (n_nodes + 7) // 8
+        self.st: RoundState | None = None
+        self.events: list[dict] = []
+        self.results: list[dict] = []
+
+    # --- time ---------------------------------------------------------------------------------
+    def round_of(self, tick: int) -> int:
+        r = tick * self.cfg.slot_us // self.cfg.period_us
+        while self.cfg.round_start_tick(r + 1) <= tick:
+            r += 1
+        while r > 0 and self.cfg.round_start_tick(r) > tick:
+            r -= 1
+        return r
+
+    def _event(self, tick: int, kind: str, **kw: Any) -> None:
+        st = self.st
+        self.events.append({"node": self.node, "tick": tick, "kind": kind, "round": st.round if st else None, **kw})
+
+    # --- frames -------------------------------------------------------------------------------
+    def encode(self, st: RoundState, slot: int) -> bytes:
+        hdr = _HDR.pack(FRAME_TYPE, self.app.app_id, st.round & 0xFFFF, slot & 0xFFFF, self.flags_len,
+                        1 if st.complete else 0)
+        return hdr + st.flags.to_bytes(self.flags_len, "little") + self.app.encode(st.value)
+
+    def decode(self, frame: bytes, round_no: int) -> tuple[int, Any] | None:
+        if len(frame) < HEADER_BYTES + self.flags_len:
+            return None
+        typ, app, rnd, _slot, flen, _c = _HDR.unpack_from(frame)
+        if typ != FRAME_TYPE or app != self.app.app_id or rnd != round_no & 0xFFFF or flen != self.flags_len:
+            return None
+        flags = int.from_bytes(frame[HEADER_BYTES:HEADER_BYTES + flen], "little")
+        if flags & ~self.full:
+            return None
+        try:
+            value = self.app.decode(frame[HEADER_BYTES + flen:])
+        except ValueError:
+            return None
+        return flags, value
+
+    # --- the state machine ----------------------------------------------------------------------
+    def _start_round(self, r: int, tick: int) -> None:
+        init = self.node == self.cfg.initiator
+        self.st = RoundState(round=r, start=tick, flags=1 << self.node, value=self.app.initial(r),
+                             joined=init, tx_next=init)
+        if self.n == 1:
+            self.st.complete, self.st.complete_slot = True, 0
+        self._event(tick, "round_start", slot=0)
+
+    def _finish(self, tick: int, why: str) -> None:
+        st = self.st
+        st.off_slot = tick - st.start
+        self._event(tick, "off", slot=st.off_slot, why=why, complete=st.complete)
+        self.results.append({
+            "round": st.round, "complete": st.complete, "complete_slot": st.complete_slot,
+            "off_slot": st.off_slot, "flags_set": bin(st.flags).count("1"), "value": st.value,
+            "bad_frames": st.bad_frames,
+        })
+
+    def on_tick(self, tick: int) -> Action:
+        r = self.round_of(tick)
+        start = self.cfg.round_start_tick(r)
+        if r >= self.cfg.rounds:
+            return Action(OFF, until=tick + 1)
+        if self.st is None or self.st.round != r:
+            if self.st is not None and self.st.off_slot is None:
+                self._finish(tick, "period")
+            self._start_round(r, start)
+        st = self.st
+        slot = tick - start
+        if st.off_slot is None:
+            if st.final_done:
+                self._finish(tick, "final_flood")
+            elif slot >= self.cfg.max_slots:
+                self._finish(tick, "max_slots")
+        if st.off_slot is not None:
+            return Action(OFF, until=self.cfg.round_start_tick(r + 1))
+        timed_out = st.timeout_at is not None and tick >= st.timeout_at
+        if st.tx_next or timed_out:
+            counted = st.tx_next and st.complete
+            st.tx_next = False
+            st.timeout_at = tick + self.rng.randint(self.cfg.timeout_min_slots, self.cfg.timeout_max_slots)
+            if counted:
+                st.n_tx_complete += 1
+                st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete
+            return Action(TX, self.encode(st, slot))
+        return Action(LISTEN)
+
+    def on_reception(self, tick: int, out: Outcome) -> None:
+        st = self.st
+        if st is None or st.off_slot is not None or out.kind != Rx.RX:
+            return
+        got = self.decode(out.frame, st.round)
+        if got is None:
+            st.bad_frames += 1
+            return
+        rf, rv = got
+        flags = st.flags | rf
+        value = self.app.merge(st.value, rv)
+        new = rf != st.flags or value != rv or value != st.value
+        st.flags, st.value = flags, value
+        st.joined = True
+        st.timeout_at = None
+        if not st.complete and flags == self.full:
+            st.complete, st.complete_slot = True, tick - st.start
+            self._event(tick, "complete", slot=st.complete_slot)
+        if st.complete or new:
+            st.tx_next = True

@@ -1,0 +1,178 @@
+"""The ``mrta`` command line. Commands only parse arguments and call plain functions."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .scenario import Scenario, ScenarioError, load
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Consensus-based multi-robot task allocation over an emulated synchronous-transmission radio.")
+
+REPO = Path(__file__).resolve().parent.parent
+DEMO = REPO / "scenarios" / "demo.toml"
+
+
+def _scenario(path: Path, robots: Optional[int], seed: Optional[int]) -> Scenario:
+    try:
+        return load(path).with_overrides(robots=robots, seed=seed)
+    except ScenarioError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+
+
+def _parse_kill(items: list[str]) -> dict[int, int]:
+    out = {}
+    for it in items:
+        try:
+            k, r = it.split("@")
+            out[int(k)] = int(r)
+        except ValueError:
+            typer.echo(f"error: --kill: expected ROBOT@ROUND (e.g. 3@1), got {it!r}", err=True)
+            raise typer.Exit(2)
+    return out
+
+
+@app.command()
+def run(
+    scenario: Path = typer.Argument(DEMO, help="Scenario TOML file."),
+    robots: Optional[int] = typer.Option(None, "--robots", help="Override robots.count."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Override scenario.seed."),
+    out: Path = typer.Option(Path("out"), "--out", help="Output folder for run.mcap and summary.json."),
+    transport: str = typer.Option("zenoh", "--transport", help="zenoh (a process per robot) or inproc."),
+    kill: list[str] = typer.Option([], "--kill", help="Fault injection: SIGKILL robot K at the start of round R (K@R)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
+) -> None:
+    """Run a scenario: robots, an embedded Zenoh router and a recorder; print the summary."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from analysis.summary import TABLE_HEADER, table_rows
+
+    from .launcher import TRANSPORTS, RunOptions, launch
+
+    if transport not in TRANSPORTS:
+        typer.echo(f"error: --transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}", err=True)
+        raise typer.Exit(2)
+    sc = _scenario(scenario, robots, seed)
+    console = Console(stderr=True)
+    diameter = sc.hop_diameter()
+    console.print(f"[bold]{sc.name}[/]: {sc.n} robots, {sc.chaos.rounds} Chaos rounds of '{sc.chaos.app}', "
+                  f"seed {sc.seed}, transport {transport}, hop diameter "
+                  f"{diameter if diameter is not None else 'inf (disconnected!)'}")
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), console=console, disable=quiet) as bar:
+        task = bar.add_task("starting", total=1.0)
+
+        def show(p) -> None:
+            if p.phase == "starting":
+                desc = f"starting: {p.started}/{p.robots} robots up"
+            else:
+                r = max(p.offs, default=0)
+                desc = f"{p.phase}: round {min(r + 1, p.rounds)}/{p.rounds}" + (f", dead {sorted(p.dead)}" if p.dead else "")
+            bar.update(task, completed=p.fraction, description=desc)
+
+        summary = launch(sc, RunOptions(out=out, transport=transport, kill=_parse_kill(kill), on_progress=show))
+    table = Table(title=f"{summary['scenario']} - {summary['robots']} robots, seed {summary['seed']}, "
+                        f"{summary['transport']}")
+    for h in TABLE_HEADER:
+        table.add_column(h, justify="right")
+    for row in table_rows(summary):
+        table.add_row(*row)
+    Console().print(table)
+    t = summary.get("timing", {})
+    Console().print(f"virtual {summary['virtual_s']:.3f} s, wall {summary['wall_s']:.2f} s "
+                    f"(start-up {t.get('startup_s')} s, {t.get('active_ticks_per_s')} active ticks/s); "
+                    f"dead robots: {summary['dead'] or 'none'}; malformed records: {summary['malformed']}")
+    Console().print(f"wrote {out / 'run.mcap'} and {out / 'summary.json'}")
+    if summary["dead"] and not kill:
+        raise typer.Exit(1)
+
+
+@app.command()
+def node(
+    id: int = typer.Option(..., "--id", help="Robot id (0-based)."),
+    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    connect: list[str] = typer.Option([], "--connect", help="Zenoh endpoint(s), e.g. tcp/127.0.0.1:7447."),
+    run_id: Optional[str] = typer.Option(None, "--run", help="Run id shared by all robots (default: scenario name)."),
+    robots: Optional[int] = typer.Option(None, "--robots"),
+    seed: Optional[int] = typer.Option(None, "--seed"),
+    config: Optional[Path] = typer.Option(None, "--config", help="Zenoh JSON5 config (broker-configs/)."),
+    mode: str = typer.Option("client", "--mode", help="Zenoh mode: client or peer."),
+    start_timeout: float = typer.Option(120.0, "--start-timeout", help="Seconds to wait for every participant."),
+) -> None:
+    """One robot process on a Zenoh bus (what the launcher starts, and what a robocar runs)."""
+    from .transport.zenoh_bus import make_config, run_robot
+
+    logging.basicConfig(level=logging.INFO, format=f"robot {id}: %(levelname)s %(message)s")
+    sc = _scenario(scenario, robots, seed)
+    if not 0 <= id < sc.n:
+        typer.echo(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {id}", err=True)
+        raise typer.Exit(2)
+    code = run_robot(sc, id, run_id or sc.name, make_config(mode, connect=connect, file=config),
+                     start_timeout_s=start_timeout)
+    raise typer.Exit(code)
+
+
+@app.command()
+def record(
+    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    out: Path = typer.Option(..., "--out", help="MCAP file to write."),
+    connect: list[str] = typer.Option([], "--connect"),
+    run_id: Optional[str] = typer.Option(None, "--run"),
+    robots: Optional[int] = typer.Option(None, "--robots"),
+    seed: Optional[int] = typer.Option(None, "--seed"),
+    config: Optional[Path] = typer.Option(None, "--config"),
+) -> None:
+    """The recorder process: every message of a run into one MCAP file."""
+    from .transport.zenoh_bus import make_config, run_recorder
+
+    logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
+    sc = _scenario(scenario, robots, seed)
+    raise typer.Exit(run_recorder(sc, run_id or sc.name, make_config("client", connect=connect, file=config),
+                                  str(out), {"transport": "zenoh"}))
+
+
+@app.command()
+def bench(
+    scenario: Path = typer.Argument(DEMO),
+    robots: Optional[int] = typer.Option(None, "--robots"),
+    repeat: int = typer.Option(3, "--repeat", help="Runs per transport."),
+    out: Path = typer.Option(Path("out/bench"), "--out"),
+    transport: list[str] = typer.Option(["zenoh", "inproc"], "--transport"),
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON too."),
+) -> None:
+    """Performance figures: active ticks/s, whole-run wall time, start-up, per transport."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from .bench import run_bench
+
+    sc = _scenario(scenario, robots, None)
+    rows = run_bench(sc, transports=transport, repeat=repeat, out=out)
+    table = Table(title=f"mrta bench: {sc.name}, {sc.n} robots, {sc.chaos.rounds} rounds, {repeat} runs each")
+    for h in ["transport", "active ticks/s (median)", "whole run wall s (median)", "start-up s (median)",
+              "virtual s", "wall per virtual s"]:
+        table.add_column(h, justify="right")
+    for r in rows:
+        table.add_row(r["transport"], f"{r['active_ticks_per_s']:.0f}", f"{r['wall_s']:.2f}",
+                      f"{r['startup_s']:.2f}" if r["startup_s"] is not None else "-",
+                      f"{r['virtual_s']:.2f}", f"{r['wall_per_virtual_s']:.3f}")
+    Console().print(table)
+    if as_json:
+        print(json.dumps(rows, indent=2))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,261 @@
+"""``mrta run``: start a whole run, wait for it, summarise it.
+
+With the ``zenoh`` transport the launcher opens an embedded Zenoh router (a zenoh-python
+session in router mode), spawns the recorder and one fresh interpreter per robot (never a
+fork), and watches their events to show progress. It decides no reception and relays no frame.
+With ``inproc`` the very same robot code runs in this process over an in-memory bus.
+
+Either way the run leaves ``OUT/run.mcap`` and ``OUT/summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from analysis import summary as summary_mod
+
+from .recorder import McapRecorder
+from .scenario import Scenario
+from .wire import decode_json
+
+log = logging.getLogger(__name__)
+
+TRANSPORTS = ("zenoh", "inproc")
+REPO = Path(__file__).resolve().parent.parent
+BROKER_CONFIGS = REPO / "broker-configs"
+
+
+@dataclass
+class Progress:
+    """What the launcher knows while a run goes on (fed to a display callback)."""
+    rounds: int
+    robots: int
+    started: int = 0  # robots whose process announced itself (zenoh) / all (inproc)
+    offs: dict[int, int] = field(default_factory=dict)  # round -> robots done with it
+    dead: set[int] = field(default_factory=set)
+    phase: str = "starting"
+
+    @property
+    def fraction(self) -> float:
+        done = sum(min(v, self.robots) for v in self.offs.values())
+        return done / max(1, self.rounds * self.robots)
+
+
+@dataclass
+class RunOptions:
+    out: Path = Path("out")
+    transport: str = "zenoh"
+    run_id: str | None = None
+    router_config: Path | None = None
+    kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed
+    start_timeout_s: float = 120.0
+    finish_timeout_s: float = 600.0
+    on_progress: Callable[[Progress], None] | None = None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _timing(round_walls: dict[int, list[float]], t0: float, summary: dict) -> dict:
+    walls = [(w[1] - w[0]) for r, w in sorted(round_walls.items()) if len(w) == 2]
+    active = summary["active_ticks"]
+    first = min((w[0] for w in round_walls.values()), default=None)
+    busy = sum(walls)
+    return {
+        "startup_s": round(first - t0, 3) if first is not None else None,
+        "rounds_wall_s": [round(w, 4) for w in walls],
+        "active_ticks_per_s": round(active / busy, 1) if busy > 0 else None,
+    }
+
+
+def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], now: float) -> None:
+    r = ev.get("round")
+    if ev.get("kind") == "round_start" and r is not None:
+        w = round_walls.setdefault(r, [now])
+        w[0] = min(w[0], now)
+    elif ev.get("kind") == "off" and r is not None:
+        prog.offs[r] = prog.offs.get(r, 0) + 1
+        w = round_walls.setdefault(r, [now])
+        if len(w) == 1:
+            w.append(now)
+        else:
+            w[1] = max(w[1], now)
+
+
+def launch(scenario: Scenario, opts: RunOptions) -> dict:
+    if opts.transport not in TRANSPORTS:
+        raise ValueError(f"unknown transport {opts.transport!r}; expected one of {', '.join(TRANSPORTS)}")
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    run_id = opts.run_id or f"{scenario.name}-{uuid.uuid4().hex[:8]}".replace("/", "-").replace("*", "-")
+    if opts.transport == "inproc":
+        summary = _launch_inproc(scenario, opts, out, run_id)
+    else:
+        summary = _launch_zenoh(scenario, opts, out, run_id)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) -> dict:
+    from .transport import inproc
+
+    t0 = time.monotonic()
+    prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running")
+    round_walls: dict[int, list[float]] = {}
+    results: dict[int, dict] = {}
+    rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"})
+    crash = {k: scenario.chaos.round_start_tick(r) for k, r in opts.kill.items()}
+    try:
+        def sink(topic: str, node: int, data: bytes) -> None:
+            rec.write(topic, node, data, time.time_ns())
+            if topic == "event":
+                _note_event(decode_json(data), prog, round_walls, time.monotonic())
+            elif topic == "result":
+                results[node] = decode_json(data)
+
+        last = [0.0]
+
+        def tick_progress(_tick: int) -> None:
+            now = time.monotonic()
+            if opts.on_progress and now - last[0] > 0.1:
+                last[0] = now
+                opts.on_progress(prog)
+
+        inproc.run(scenario, sink, crash=crash, on_progress=tick_progress)
+    finally:
+        rec.finish()
+    wall = time.monotonic() - t0
+    dead = sorted(set(range(scenario.n)) - set(results))
+    prog.dead, prog.phase = set(dead), "done"
+    if opts.on_progress:
+        opts.on_progress(prog)
+    s = summary_mod.build(scenario, results, transport="inproc", wall_s=wall, run_id=run_id, dead=dead)
+    s["timing"] = _timing(round_walls, t0, s)
+    return s
+
+
+def _child_args(scenario_path: Path, scenario: Scenario) -> list[str]:
+    return [str(scenario_path), "--robots", str(scenario.n), "--seed", str(scenario.seed)]
+
+
+def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) -> dict:
+    import zenoh
+
+    from .transport.zenoh_bus import make_config
+
+    t0 = time.monotonic()
+    prefix = f"mrta/{run_id}"
+    scenario_path = out / "scenario.toml"
+    scenario_path.write_text(scenario.text)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router_file = opts.router_config or (BROKER_CONFIGS / "embedded.json5")
+    conf = make_config("router", listen=[endpoint], file=router_file if router_file.exists() else None)
+    prog = Progress(scenario.chaos.rounds, scenario.n)
+    round_walls: dict[int, list[float]] = {}
+    results: dict[int, dict] = {}
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    py = [sys.executable, "-m", "node.cli"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    procs: dict[int, subprocess.Popen] = {}
+    recorder: subprocess.Popen | None = None
+    files = []
+    with zenoh.open(conf) as session:
+        subs = [
+            session.declare_subscriber(f"{prefix}/event/*", lambda s: q.put(("event", s.payload.to_bytes()))),
+            session.declare_subscriber(f"{prefix}/result/*", lambda s: q.put(("result", s.payload.to_bytes()))),
+            session.liveliness().declare_subscriber(
+                f"{prefix}/alive/robot/*",
+                lambda s: q.put(("alive", s.kind == zenoh.SampleKind.PUT)), history=True),
+        ]
+        try:
+            f = open(logs / "recorder.log", "wb")
+            files.append(f)
+            recorder = subprocess.Popen(
+                py + ["record"] + _child_args(scenario_path, scenario)
+                + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")],
+                stdout=f, stderr=subprocess.STDOUT, env=env)
+            for k in range(scenario.n):
+                f = open(logs / f"robot-{k}.log", "wb")
+                files.append(f)
+                procs[k] = subprocess.Popen(
+                    py + ["node", "--id", str(k)] + _child_args(scenario_path, scenario)
+                    + ["--run", run_id, "--connect", endpoint, "--start-timeout", str(opts.start_timeout_s)],
+                    stdout=f, stderr=subprocess.STDOUT, env=env)
+            deadline = time.monotonic() + opts.start_timeout_s + opts.finish_timeout_s
+            last_ui = 0.0
+            while any(p.poll() is None for p in procs.values()):
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"run did not finish within {opts.start_timeout_s + opts.finish_timeout_s:.0f} s")
+                try:
+                    kind, payload = q.get(timeout=0.2)
+                except queue.Empty:
+                    kind = None
+                now = time.monotonic()
+                if kind == "event":
+                    ev = decode_json(payload)
+                    _note_event(ev, prog, round_walls, now)
+                    if ev.get("kind") == "round_start":
+                        prog.phase = "running"
+                        victim = ev.get("node")
+                        if opts.kill.get(victim) == ev.get("round") and procs[victim].poll() is None:
+                            procs[victim].send_signal(signal.SIGKILL)
+                            prog.dead.add(victim)
+                elif kind == "result":
+                    r = decode_json(payload)
+                    results[int(r["node"])] = r
+                elif kind == "alive" and payload:
+                    prog.started += 1
+                if opts.on_progress and now - last_ui > 0.1:
+                    last_ui = now
+                    opts.on_progress(prog)
+            try:
+                recorder.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                log.warning("recorder still running after the robots ended; stopping it")
+                recorder.terminate()
+                recorder.wait(timeout=30)
+            while True:
+                try:
+                    kind, payload = q.get_nowait()
+                except queue.Empty:
+                    break
+                if kind == "result":
+                    r = decode_json(payload)
+                    results[int(r["node"])] = r
+        finally:
+            for p in list(procs.values()) + ([recorder] if recorder else []):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+            for f in files:
+                f.close()
+            for s in subs:
+                s.undeclare()
+    wall = time.monotonic() - t0
+    codes = {k: p.returncode for k, p in procs.items()}
+    dead = sorted(k for k in range(scenario.n) if k not in results)
+    prog.dead, prog.phase = set(dead), "done"
+    if opts.on_progress:
+        opts.on_progress(prog)
+    s = summary_mod.build(scenario, results, transport="zenoh", wall_s=wall, run_id=run_id, dead=dead,
+                          extra={"exit_codes": {str(k): c for k, c in codes.items()},
+                                 "recorder_exit_code": recorder.returncode if recorder else None})
+    s["timing"] = _timing(round_walls, t0, s)
+    return s

@@ -1,0 +1,113 @@
+"""One robot: radio shim + Chaos + application, independent of any transport.
+
+A transport (Zenoh, or the in-process bus) hands the robot the bytes published by its
+interference neighbours (:meth:`Robot.receive_air`) and the news that one died
+(:meth:`Robot.peer_gone`), calls :meth:`Robot.advance`, and publishes the ``(topic, bytes)``
+pairs it returns. Everything the robot decides follows from those inputs alone, so the same
+scenario and seed give the same receptions and results under every transport.
+
+Topics, relative to ``mrta/<run>/``: ``air/<id>`` (air records), ``rx/<id>`` (reception
+reports, batched), ``event/<id>`` (protocol state changes), ``result/<id>`` (final statistics).
+A malformed record on the air is a remote error: counted, reported once as an event, dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from . import rng
+from .apps import APPS
+from .chaos import Chaos
+from .scenario import Scenario
+from .shim import RadioShim
+from .wire import HORIZON_END, Malformed, decode_air, encode_air, encode_json, encode_rx
+
+log = logging.getLogger(__name__)
+
+RX_BATCH = 256
+
+
+class Robot:
+    def __init__(self, scenario: Scenario, node: int, positions=None, neighbours=None):
+        if not 0 <= node < scenario.n:
+            raise ValueError(f"robot id {node} is outside 0..{scenario.n - 1}")
+        self.scenario, self.id = scenario, node
+        pos = (positions or scenario.positions())[node]
+        nbrs = (neighbours or scenario.interference_neighbours())[node]
+        self.neighbours = list(nbrs)
+        cfg = scenario.chaos
+        self.app = APPS[cfg.app](node, scenario.seed)
+        self.protocol = Chaos(node, scenario.n, cfg, self.app, rng.stream(scenario.seed, "chaos", node))
+        self.shim = RadioShim(node, pos, scenario.radio.tx_power_dbm, self.neighbours, scenario.radio,
+                              scenario.seed, cfg.slot_us, cfg.end_tick, self.protocol,
+                              bucket_of=self.protocol.round_of)
+        self.malformed = 0
+        self.lost: dict[int, int] = {}  # neighbour -> first tick it was no longer heard
+        self._events: list[dict] = []
+        self._rx_sent = 0
+        self.result_sent = False
+
+    # --- input ------------------------------------------------------------------------------
+    def receive_air(self, sender: int, data: bytes) -> None:
+        try:
+            why = self.shim.offer(decode_air(data, expect_node=sender))
+        except Malformed as e:
+            why = str(e)
+        if why is not None:
+            self.malformed += 1
+            if self.malformed == 1:
+                log.warning("robot %d dropped a malformed air record from %s: %s", self.id, sender, why)
+                self._events.append({"node": self.id, "tick": self.shim.tick, "kind": "malformed",
+                                     "round": None, "sender": sender, "why": why})
+
+    def peer_gone(self, j: int) -> None:
+        """Neighbour ``j``'s liveliness ended. If it had not finished, it crashed."""
+        if j not in self.shim.live:
+            return
+        covered = self.shim.cover[j]
+        if covered < HORIZON_END:
+            self.lost[j] = covered
+            self._events.append({"node": self.id, "tick": covered, "kind": "neighbour_lost",
+                                 "round": None, "neighbour": j})
+        self.shim.lost(j)
+
+    # --- state ------------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self.shim.done
+
+    @property
+    def blocked(self) -> bool:
+        return not self.shim.done and self.shim.blocked_on is not None
+
+    def neighbours_finished(self) -> bool:
+        return all(self.shim.finished(j) for j in self.neighbours)
+
+    # --- output -----------------------------------------------------------------------------
+    def advance(self) -> list[tuple[str, bytes]]:
+        shim = self.shim
+        shim.step()
+        out = [("air", encode_air(r)) for r in shim.drain()]
+        ended = bool(self.protocol.events)
+        events = self._events + self.protocol.events
+        self._events, self.protocol.events = [], []
+        pending = shim.rx_log
+        if len(pending) >= RX_BATCH or (pending and (ended or shim.done)):
+            out.append(("rx", encode_rx(self.id, pending)))
+            self._rx_sent += len(pending)
+            pending.clear()
+        out.extend(("event", encode_json(e)) for e in events)
+        if shim.done and not self.result_sent:
+            out.append(("result", encode_json(self.result())))
+            self.result_sent = True
+        return out
+
+    def result(self) -> dict:
+        rounds = []
+        for r in self.protocol.results:
+            s = self.shim.stats.get(r["round"])
+            stats = s.__dict__ if s else {}
+            rounds.append({**r, **stats})
+        return {"node": self.id, "rounds": rounds, "malformed": self.malformed,
+                "neighbours": self.neighbours, "lost_neighbours": {str(k): v for k, v in self.lost.items()},
+                "end_tick": self.shim.end_tick, "rx_entries": self._rx_sent}

@@ -1,0 +1,307 @@
+"""Scenario files: TOML with named, unit-suffixed, validated fields.
+
+A scenario says where the robots are, how the radio behaves and how Chaos is run. Every
+field has a unit suffix (``_m``, ``_us``, ``_ms``, ``_dbm``, ``_db``) and a default; an unknown
+or ill-typed field is an error that names the file, the field and what was expected
+(:class:`ScenarioError`, exit code 2 in the CLI). Paper defaults: DESIGN.md section 6;
+Chaos defaults from the original code (a2-synchrotron: 4 ms slots, 127 slots per round
+under Cooja; olafland/chaos: N_TX_COMPLETE = 5, 3..7-slot timeout, 2 s period).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+from .radio import MODELS, RadioModel, interferes, link
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used: names the file, the field and what was expected."""
+
+    def __init__(self, source: str, field_name: str, expected: str, got: Any = None, *, has_got: bool = True):
+        self.source, self.field, self.expected = source, field_name, expected
+        msg = f"{source}: {field_name}: expected {expected}"
+        if has_got:
+            msg += f", got {got!r}"
+        super().__init__(msg)
+
+
+@dataclass(frozen=True)
+class Robots:
+    count: int = 25
+    layout: str = "grid"
+    spacing_m: float = 20.0
+    columns: int = 0  # 0: ceil(sqrt(count))
+    origin_m: tuple[float, float] = (0.0, 0.0)
+    jitter_m: float = 0.0
+    positions_m: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class ChaosConfig:
+    app: str = "max"
+    slot_us: int = 4000
+    period_ms: int = 2000
+    rounds: int = 3
+    max_slots: int = 127
+    n_tx_complete: int = 5
+    timeout_min_slots: int = 3
+    timeout_max_slots: int = 7
+    initiator: int = 0
+
+    @property
+    def period_us(self) -> int:
+        return self.period_ms * 1000
+
+    def round_start_tick(self, r: int) -> int:
+        """First slot of round ``r``: rounds start every period, on the next slot boundary."""
+        return -(-(r * self.period_us) // self.slot_us)
+
+    @property
+    def end_tick(self) -> int:
+        return self.round_start_tick(self.rounds)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "unnamed"
+    description: str = ""
+    seed: int = 1
+    source: str = "<defaults>"
+    robots: Robots = field(default_factory=Robots)
+    radio: RadioModel = field(default_factory=RadioModel)
+    chaos: ChaosConfig = field(default_factory=ChaosConfig)
+    text: str = ""  # the TOML it was read from, recorded in the MCAP metadata
+
+    @property
+    def n(self) -> int:
+        return self.robots.count
+
+    @property
+    def tick_us(self) -> int:
+        return self.chaos.slot_us
+
+    def positions(self) -> list[tuple[float, float]]:
+        return robot_positions(self.robots, self.seed)
+
+    def with_overrides(self, robots: int | None = None, seed: int | None = None) -> "Scenario":
+        s = self
+        if seed is not None:
+            s = replace(s, seed=int(seed))
+        if robots is not None:
+            if robots < 1:
+                raise ScenarioError("--robots", "robots.count", "a positive integer", robots)
+            if s.robots.layout == "explicit" and robots != len(s.robots.positions_m):
+                raise ScenarioError(s.source, "robots.count",
+                                    f"{len(s.robots.positions_m)} (the number of explicit positions_m)", robots)
+            s = replace(s, robots=replace(s.robots, count=int(robots)))
+        _check_cross(s)
+        return s
+
+    # --- topology -------------------------------------------------------------------------
+    def interference_neighbours(self) -> list[list[int]]:
+        """For each node i, the nodes j whose transmissions can affect reception at i."""
+        pos, p, m, seed = self.positions(), self.radio.tx_power_dbm, self.radio, self.seed
+        return [[j for j in range(self.n) if j != i and interferes(m, seed, j, pos[j], p, i, pos[i])]
+                for i in range(self.n)]
+
+    def comm_neighbours(self) -> list[list[int]]:
+        pos, p, m, seed = self.positions(), self.radio.tx_power_dbm, self.radio, self.seed
+        return [[j for j in range(self.n)
+                 if j != i and link(m, seed, j, *pos[j], p, i, *pos[i])[1]] for i in range(self.n)]
+
+    def hop_diameter(self) -> int | None:
+        """Longest shortest path in hops over the communication graph; None if disconnected."""
+        adj = self.comm_neighbours()
+        worst = 0
+        for s in range(self.n):
+            dist = {s: 0}
+            q = deque([s])
+            while q:
+                u = q.popleft()
+                for v in adj[u]:
+                    if v not in dist:
+                        dist[v] = dist[u] + 1
+                        q.append(v)
+            if len(dist) < self.n:
+                return None
+            worst = max(worst, max(dist.values()))
+        return worst
+
+
+def robot_positions(r: Robots, seed: int) -> list[tuple[float, float]]:
+    from . import rng
+
+    ox, oy = r.origin_m
+    if r.layout == "explicit":
+        pts = list(r.positions_m)
+    elif r.layout == "line":
+        pts = [(ox + i * r.spacing_m, oy) for i in range(r.count)]
+    else:  # grid
+        cols = r.columns or math.ceil(math.sqrt(r.count))
+        pts = [(ox + (i % cols) * r.spacing_m, oy + (i // cols) * r.spacing_m) for i in range(r.count)]
+    if r.jitter_m > 0:
+        pts = [(x + (rng.uniform(seed, "jitter", i, 0) * 2 - 1) * r.jitter_m,
+                y + (rng.uniform(seed, "jitter", i, 1) * 2 - 1) * r.jitter_m) for i, (x, y) in enumerate(pts)]
+    return [(float(x), float(y)) for x, y in pts]
+
+
+# --- parsing and validation ------------------------------------------------------------------
+
+Check = Callable[[Any], Any]  # returns the converted value or raises ValueError(expected)
+
+
+def _int(lo: int | None = None, hi: int | None = None) -> Check:
+    what = "an integer" + (f" >= {lo}" if lo is not None else "") + (f" <= {hi}" if hi is not None else "")
+
+    def check(v: Any) -> int:
+        if type(v) is not int or (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise ValueError(what)
+        return v
+    return check
+
+
+def _float(lo: float | None = None, hi: float | None = None, unit: str = "", strict: bool = False) -> Check:
+    what = "a number" + (f" {'>' if strict else '>='} {lo}" if lo is not None else "") + \
+        (f" <= {hi}" if hi is not None else "") + (f" ({unit})" if unit else "")
+
+    def check(v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(what)
+        if lo is not None and (v <= lo if strict else v < lo) or hi is not None and v > hi:
+            raise ValueError(what)
+        return float(v)
+    return check
+
+
+def _str(choices: tuple[str, ...] | None = None) -> Check:
+    what = f"one of {', '.join(repr(c) for c in choices)}" if choices else "a string"
+
+    def check(v: Any) -> str:
+        if not isinstance(v, str) or (choices and v not in choices):
+            raise ValueError(what)
+        return v
+    return check
+
+
+def _point(v: Any) -> tuple[float, float]:
+    num = _float()
+    if not isinstance(v, list) or len(v) != 2:
+        raise ValueError("a pair of numbers [x, y] (metres)")
+    try:
+        return (num(v[0]), num(v[1]))
+    except ValueError:
+        raise ValueError("a pair of numbers [x, y] (metres)") from None
+
+
+def _points(v: Any) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list) or not v:
+        raise ValueError("a non-empty list of [x, y] pairs (metres)")
+    out = []
+    for i, p in enumerate(v):
+        try:
+            out.append(_point(p))
+        except ValueError:
+            raise ValueError(f"a list of [x, y] pairs (metres); item {i} is {p!r}") from None
+    return tuple(out)
+
+
+SCHEMA: dict[str, dict[str, Check]] = {
+    "scenario": {"name": _str(), "description": _str(), "seed": _int(0)},
+    "robots": {
+        "count": _int(1, 4096), "layout": _str(("grid", "line", "explicit")),
+        "spacing_m": _float(0, unit="metres", strict=True), "columns": _int(0),
+        "origin_m": _point, "jitter_m": _float(0, unit="metres"), "positions_m": _points,
+    },
+    "radio": {
+        "model": _str(MODELS), "range_m": _float(0, unit="metres", strict=True),
+        "interference_range_m": _float(0, unit="metres", strict=True),
+        "tx_power_dbm": _float(-40, 20, "dBm"), "sensitivity_dbm": _float(-130, 0, "dBm"),
+        "noise_floor_dbm": _float(-150, 0, "dBm"), "interference_floor_dbm": _float(-150, 0, "dBm"),
+        "capture_db": _float(0, 60, "dB"), "pathloss_exponent": _float(1, 8),
+        "pathloss_d0_db": _float(0, 200, "dB"), "d0_m": _float(0, unit="metres", strict=True),
+        "shadowing_sigma_db": _float(0, 30, "dB"), "ci_loss_per_extra_tx": _float(0, 1),
+        "loss_prob": _float(0, 1),
+    },
+    "chaos": {
+        "app": _str(("max",)), "slot_us": _int(500, 1_000_000), "period_ms": _int(1),
+        "rounds": _int(1, 100_000), "max_slots": _int(2, 65535), "n_tx_complete": _int(1, 255),
+        "timeout_min_slots": _int(1, 1000), "timeout_max_slots": _int(1, 1000), "initiator": _int(0),
+    },
+}
+
+
+def _section(source: str, data: dict, name: str) -> dict:
+    raw = data.get(name, {})
+    if not isinstance(raw, dict):
+        raise ScenarioError(source, name, "a table", raw)
+    out = {}
+    for key, value in raw.items():
+        checks = SCHEMA[name]
+        if key not in checks:
+            raise ScenarioError(source, f"{name}.{key}", f"one of the known fields ({', '.join(checks)})",
+                                has_got=False)
+        try:
+            out[key] = checks[key](value)
+        except ValueError as e:
+            raise ScenarioError(source, f"{name}.{key}", str(e), value) from None
+    return out
+
+
+def _check_cross(s: Scenario) -> None:
+    src, r, c, radio = s.source, s.robots, s.chaos, s.radio
+    if r.layout == "explicit":
+        if not r.positions_m:
+            raise ScenarioError(src, "robots.positions_m", "a list of [x, y] pairs when layout = 'explicit'",
+                                has_got=False)
+        if r.count != len(r.positions_m):
+            raise ScenarioError(src, "robots.count", f"{len(r.positions_m)} (the number of positions_m)", r.count)
+    elif r.positions_m:
+        raise ScenarioError(src, "robots.positions_m", "no positions unless layout = 'explicit'", has_got=False)
+    if radio.interference_range_m < radio.range_m:
+        raise ScenarioError(src, "radio.interference_range_m", f"a range >= range_m ({radio.range_m} m)",
+                            radio.interference_range_m)
+    if c.timeout_max_slots < c.timeout_min_slots:
+        raise ScenarioError(src, "chaos.timeout_max_slots", f"a value >= timeout_min_slots ({c.timeout_min_slots})",
+                            c.timeout_max_slots)
+    if c.initiator >= r.count:
+        raise ScenarioError(src, "chaos.initiator", f"a robot id below robots.count ({r.count})", c.initiator)
+    period_slots = c.period_us // c.slot_us
+    if c.max_slots > period_slots:
+        raise ScenarioError(src, "chaos.max_slots", f"at most the {period_slots} slots of one period", c.max_slots)
+
+
+def parse(text: str, source: str = "<string>") -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(source, "(syntax)", f"valid TOML ({e})", has_got=False) from None
+    for name in data:
+        if name not in SCHEMA:
+            raise ScenarioError(source, name, f"one of the sections [{'], ['.join(SCHEMA)}]", has_got=False)
+    meta = _section(source, data, "scenario")
+    s = Scenario(
+        name=meta.get("name", Path(source).stem), description=meta.get("description", ""),
+        seed=meta.get("seed", 1), source=source, text=text,
+        robots=Robots(**_section(source, data, "robots")),
+        radio=RadioModel(**_section(source, data, "radio")),
+        chaos=ChaosConfig(**_section(source, data, "chaos")),
+    )
+    if "count" not in data.get("robots", {}) and s.robots.layout == "explicit":
+        s = replace(s, robots=replace(s.robots, count=len(s.robots.positions_m)))
+    _check_cross(s)
+    return s
+
+
+def load(path: str | Path) -> Scenario:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ScenarioError(str(p), "(file)", "a readable TOML file", e.strerror, ) from None
+    return parse(text, str(p))

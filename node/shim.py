@@ -1,0 +1,178 @@
+"""The synchronized-slot radio shim of one node, sans-I/O.
+
+Virtual time is an integer count of ticks (``tick_us`` microseconds each) since the run's epoch.
+Each tick the node's protocol picks an action (TX a frame, LISTEN, or OFF). The shim turns it
+into an air record for the node's neighbours and resolves what the node itself heard once it
+holds records covering that tick from every *live node in its interference range*: conservative
+(Chandy-Misra-Bryant) synchronisation with lookahead, so that far-apart nodes drift apart in
+virtual time and idle stretches cost one record.
+
+Rules (DESIGN.md section 3):
+- One record per node per tick, or one for a whole stretch [tick, horizon) in which the node
+  promises not to transmit (radio off between rounds, or listening with nothing to send yet).
+- A node's records are contiguous: each starts where the previous one's horizon ended.
+- Reception is :func:`radio.resolve` of the records' transmissions, never of arrival order.
+- A neighbour that dies stops being waited for beyond the ticks its records already covered.
+- Radio-on time is every tick spent in TX or LISTEN.
+
+The shim never touches a clock, a socket or global state: a transport feeds it records with
+:meth:`offer` and :meth:`lost`, calls :meth:`step`, and publishes what :meth:`drain` returns.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Protocol
+
+from . import radio
+from .radio import Outcome, RadioModel, Rx, Tx
+from .wire import HORIZON_END, LISTEN, OFF, TX, AirRecord
+
+
+class Action(NamedTuple):
+    kind: int  # wire.OFF / LISTEN / TX
+    frame: bytes | None = None
+    until: int = 0  # first tick after this action's stretch; <= tick means "one tick"
+
+
+class SlotProtocol(Protocol):
+    def on_tick(self, tick: int) -> Action: ...
+    def on_reception(self, tick: int, outcome: Outcome) -> None: ...
+
+
+@dataclass
+class RadioStats:
+    radio_on_us: int = 0
+    tx_us: int = 0
+    frames_sent: int = 0
+    rx_ok: int = 0
+    collisions: int = 0
+    captures: int = 0
+    lost: int = 0
+    silence: int = 0
+
+
+class RadioShim:
+    def __init__(self, node: int, pos: tuple[float, float], tx_power_dbm: float, neighbours: list[int],
+                 model: RadioModel, seed: int, tick_us: int, end_tick: int, protocol: SlotProtocol,
+                 bucket_of: Callable[[int], int] = lambda t: 0):
+        self.node, self.pos, self.power = node, pos, tx_power_dbm
+        self.model, self.seed, self.tick_us, self.end_tick = model, seed, tick_us, end_tick
+        self.protocol, self.bucket_of = protocol, bucket_of
+        self.tick = 0
+        self.cover = {j: 0 for j in neighbours}  # j's records cover every tick < cover[j]
+        self._txq: dict[int, deque] = {j: deque() for j in neighbours}
+        self.live = set(neighbours)
+        self.stats: dict[int, RadioStats] = {}
+        self.rx_log: list[tuple[int, int, tuple[int, ...]]] = []
+        self.done = False
+        self.blocked_on: int | None = None  # a neighbour we are waiting for, if blocked
+        self._act: Action | None = None
+        self._until = 0
+        self._out: list[AirRecord] = []
+
+    # --- input -------------------------------------------------------------------------------
+    def offer(self, rec: AirRecord) -> str | None:
+        """Take a neighbour's record; returns why it was rejected, or None."""
+        j = rec.node
+        c = self.cover.get(j)
+        if c is None:
+            return f"node {j} is not in the interference range of node {self.node}"
+        if rec.tick != c:
+            return f"record of node {j} starts at tick {rec.tick}, expected {c}"
+        self.cover[j] = rec.horizon
+        if rec.action == TX:
+            self._txq[j].append((rec.tick, Tx(j, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame)))
+        return None
+
+    def lost(self, j: int) -> None:
+        """Neighbour ``j`` died: stop waiting for it past what it already covered."""
+        self.live.discard(j)
+
+    def finished(self, j: int) -> bool:
+        return self.cover.get(j, HORIZON_END) >= HORIZON_END or j not in self.live
+
+    # --- output ------------------------------------------------------------------------------
+    def drain(self) -> list[AirRecord]:
+        out, self._out = self._out, []
+        return out
+
+    def _bucket(self, tick: int) -> RadioStats:
+        b = self.bucket_of(tick)
+        s = self.stats.get(b)
+        if s is None:
+            s = self.stats[b] = RadioStats()
+        return s
+
+    def _record(self, kind: int, frame: bytes | None, until: int) -> None:
+        x, y = self.pos
+        self._out.append(AirRecord(self.node, self.tick, until, kind, frame, x, y, self.power))
+
+    # --- the loop ----------------------------------------------------------------------------
+    def step(self) -> bool:
+        """Advance as far as the records at hand allow; True if anything happened."""
+        progressed = False
+        self.blocked_on = None
+        while True:
+            if self._act is None:
+                if self.tick >= self.end_tick:
+                    if not self.done:
+                        self._record(OFF, None, HORIZON_END)
+                        self.done = True
+                        progressed = True
+                    return progressed
+                a = self.protocol.on_tick(self.tick)
+                until = min(max(a.until, self.tick + 1), self.end_tick)
+                if a.kind == TX:
+                    radio.check_frame(a.frame)
+                    if radio.airtime_us(len(a.frame)) > self.tick_us:
+                        raise radio.FrameTooLong(
+                            f"a {len(a.frame)}-byte frame takes {radio.airtime_us(len(a.frame))} us on air, "
+                            f"more than a {self.tick_us} us slot")
+                    until = self.tick + 1
+                self._record(a.kind, a.frame if a.kind == TX else None, until)
+                self._act, self._until = a, until
+                progressed = True
+            a, t = self._act, self.tick
+            if a.kind == LISTEN:
+                cover = self.cover
+                for j in self.live:
+                    if cover[j] <= t:
+                        self.blocked_on = j
+                        return progressed
+                txs = []
+                for q in self._txq.values():
+                    while q and q[0][0] < t:
+                        q.popleft()
+                    if q and q[0][0] == t:
+                        txs.append(q.popleft()[1])
+                out = radio.resolve(self.model, self.seed, t, self.node, self.pos, txs) if txs else radio.SILENCE
+                s = self._bucket(t)
+                s.radio_on_us += self.tick_us
+                k = out.kind
+                if k == Rx.RX:
+                    s.rx_ok += 1
+                    s.captures += out.captured
+                elif k == Rx.COLLISION:
+                    s.collisions += 1
+                elif k == Rx.LOST:
+                    s.lost += 1
+                else:
+                    s.silence += 1
+                self.rx_log.append((t, int(k), out.senders))
+                self.protocol.on_reception(t, out)
+                self.tick = t + 1
+                if self.tick >= self._until:
+                    self._act = None
+            elif a.kind == TX:
+                s = self._bucket(t)
+                s.radio_on_us += self.tick_us
+                s.tx_us += radio.airtime_us(len(a.frame))
+                s.frames_sent += 1
+                self.tick = t + 1
+                self._act = None
+            else:
+                self.tick = self._until
+                self._act = None
+            progressed = True

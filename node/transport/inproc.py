@@ -1,0 +1,61 @@
+"""The in-process transport: every robot in one process, an in-memory bus between them.
+
+The bus delivers each published air record to the robots whose interference range holds the
+sender, exactly the subscriptions the Zenoh transport declares, and hands every message to the
+sink (the recorder) as the Zenoh recorder would receive it. Robots are stepped round-robin until
+all are done; since a robot's decisions depend only on the records it holds, the order of
+stepping cannot change any reception.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from ..robot import Robot
+from ..scenario import Scenario
+
+Sink = Callable[[str, int, bytes], None]  # (topic, node, payload)
+
+
+class Deadlock(RuntimeError):
+    pass
+
+
+def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | None = None,
+        on_progress: Callable[[int], None] | None = None) -> list[Robot]:
+    """Run all robots to the end. ``crash`` maps robot -> tick at which it dies (fault injection)."""
+    positions = scenario.positions()
+    neighbours = scenario.interference_neighbours()
+    robots = [Robot(scenario, k, positions, neighbours) for k in range(scenario.n)]
+    listeners: list[list[Robot]] = [[] for _ in robots]
+    for r in robots:
+        for j in r.neighbours:
+            listeners[j].append(r)
+    crash = dict(crash or {})
+    alive = set(range(scenario.n))
+    while any(not robots[k].done for k in alive):
+        progressed = False
+        for k in sorted(alive):
+            r = robots[k]
+            if r.done:
+                continue
+            if k in crash and r.shim.tick >= crash[k]:
+                alive.discard(k)
+                for other in listeners[k]:
+                    other.peer_gone(k)
+                progressed = True
+                continue
+            out = r.advance()
+            for topic, data in out:
+                if topic == "air":
+                    for other in listeners[k]:
+                        other.receive_air(k, data)
+                if sink is not None:
+                    sink(topic, k, data)
+            progressed = progressed or bool(out)
+        if on_progress is not None:
+            on_progress(min(robots[k].shim.tick for k in alive) if alive else 0)
+        if not progressed:
+            waiting = {k: robots[k].shim.blocked_on for k in sorted(alive) if not robots[k].done}
+            raise Deadlock(f"no robot can advance; waiting on: {waiting}")
+    return robots

@@ -1,0 +1,123 @@
+"""The only module that turns records into bytes and bytes into records.
+
+Air record (topic ``mrta/<run>/air/<node>``), a msgpack array::
+
+    [version, node, tick, horizon, action, frame, x_m, y_m, tx_power_dbm]
+
+``action`` is OFF (0), LISTEN (1) or TX (2) during ``tick``; ``frame`` is the 802.15.4 PSDU
+when transmitting, else nil. ``horizon`` (> tick) promises that the node does not transmit in
+any tick t with tick < t < horizon: one record covers [tick, horizon).
+
+Reception report (topic ``rx``), a msgpack array ``[version, node, [[tick, kind, [senders]], ...]]``
+in tick order: what the node decoded in every tick it listened (kind per :class:`radio.Rx`).
+
+Events and results (topics ``event``, ``result``) are JSON objects, so that they can be read
+by people and shown by MCAP tools with a JSON Schema.
+
+Anything malformed raises :class:`Malformed`, which callers count and drop (a remote error).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, NamedTuple
+
+import msgpack
+
+from .radio import MAX_FRAME_BYTES, Rx
+
+VERSION = 1
+OFF, LISTEN, TX = 0, 1, 2
+ACTION_NAMES = {OFF: "off", LISTEN: "listen", TX: "tx"}
+HORIZON_END = (1 << 62)  # "covers every tick from here on": a node that has finished
+
+
+class Malformed(ValueError):
+    """Bytes from the bus that are not a valid record (the peer misbehaved)."""
+
+
+class AirRecord(NamedTuple):
+    node: int
+    tick: int
+    horizon: int
+    action: int
+    frame: bytes | None
+    x_m: float
+    y_m: float
+    tx_power_dbm: float
+
+
+_pack = msgpack.Packer(use_bin_type=True).pack
+
+
+def encode_air(r: AirRecord) -> bytes:
+    return _pack([VERSION, r.node, r.tick, r.horizon, r.action, r.frame, r.x_m, r.y_m, r.tx_power_dbm])
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
+    try:
+        v = msgpack.unpackb(data, raw=False, use_list=True)
+    except Exception as e:  # msgpack raises several types for garbage
+        raise Malformed(f"not msgpack: {e}") from None
+    if not isinstance(v, list) or len(v) != 9 or v[0] != VERSION:
+        raise Malformed("not an air record of version 1")
+    _, node, tick, horizon, action, frame, x, y, p = v
+    if not (type(node) is int and type(tick) is int and type(horizon) is int):
+        raise Malformed("node, tick and horizon must be integers")
+    if tick < 0 or horizon <= tick or node < 0:
+        raise Malformed(f"bad tick/horizon {tick}/{horizon}")
+    if expect_node is not None and node != expect_node:
+        raise Malformed(f"record of node {node} published under node {expect_node}")
+    if action not in ACTION_NAMES:
+        raise Malformed(f"unknown action {action!r}")
+    if action == TX:
+        if not isinstance(frame, bytes) or not frame or len(frame) > MAX_FRAME_BYTES:
+            raise Malformed("TX record without a valid frame")
+        if horizon != tick + 1:
+            raise Malformed("a TX record covers exactly one tick")
+    elif frame is not None:
+        raise Malformed("frame on a non-TX record")
+    if not (_num(x) and _num(y) and _num(p)):
+        raise Malformed("position and power must be numbers")
+    return AirRecord(node, tick, horizon, action, frame, float(x), float(y), float(p))
+
+
+def air_tick(data: bytes) -> int:
+    """The tick of an encoded air record (for the recorder's log time), or -1."""
+    try:
+        v = msgpack.unpackb(data, raw=False)
+        return int(v[2])
+    except Exception:
+        return -1
+
+
+def encode_rx(node: int, entries: list[tuple[int, int, tuple[int, ...]]]) -> bytes:
+    return _pack([VERSION, node, [[t, int(k), list(s)] for t, k, s in entries]])
+
+
+def decode_rx(data: bytes) -> tuple[int, list[tuple[int, Rx, tuple[int, ...]]]]:
+    try:
+        ver, node, entries = msgpack.unpackb(data, raw=False)
+        if ver != VERSION:
+            raise ValueError("version")
+        return int(node), [(int(t), Rx(int(k)), tuple(int(x) for x in s)) for t, k, s in entries]
+    except Exception as e:
+        raise Malformed(f"bad reception report: {e}") from None
+
+
+def encode_json(obj: dict) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), sort_keys=True).encode()
+
+
+def decode_json(data: bytes) -> dict:
+    try:
+        obj = json.loads(data)
+    except Exception as e:
+        raise Malformed(f"not JSON: {e}") from None
+    if not isinstance(obj, dict):
+        raise Malformed("JSON record is not an object")
+    return obj
