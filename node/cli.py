@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import logging
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -96,48 +94,22 @@ def run(
         raise typer.Exit(1)
 
 
-@app.command()
-def node(
-    id: int = typer.Option(..., "--id", help="Robot id (0-based)."),
-    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
-    connect: list[str] = typer.Option([], "--connect", help="Zenoh endpoint(s), e.g. tcp/127.0.0.1:7447."),
-    run_id: Optional[str] = typer.Option(None, "--run", help="Run id shared by all robots (default: scenario name)."),
-    robots: Optional[int] = typer.Option(None, "--robots"),
-    seed: Optional[int] = typer.Option(None, "--seed"),
-    config: Optional[Path] = typer.Option(None, "--config", help="Zenoh JSON5 config (broker-configs/)."),
-    mode: str = typer.Option("client", "--mode", help="Zenoh mode: client or peer."),
-    start_timeout: float = typer.Option(120.0, "--start-timeout", help="Seconds to wait for every participant."),
-) -> None:
-    """One robot process on a Zenoh bus (what the launcher starts, and what a robocar runs)."""
-    from .transport.zenoh_bus import make_config, run_robot
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
+                             "help_option_names": []})
+def node(ctx: typer.Context) -> None:
+    """One robot process on a Zenoh bus (what the launcher starts; what a robocar runs). See `mrta node --help`."""
+    from .proc import main as proc_main
 
-    logging.basicConfig(level=logging.INFO, format=f"robot {id}: %(levelname)s %(message)s")
-    sc = _scenario(scenario, robots, seed)
-    if not 0 <= id < sc.n:
-        typer.echo(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {id}", err=True)
-        raise typer.Exit(2)
-    code = run_robot(sc, id, run_id or sc.name, make_config(mode, connect=connect, file=config),
-                     start_timeout_s=start_timeout)
-    raise typer.Exit(code)
+    raise typer.Exit(proc_main(["node", *ctx.args]))
 
 
-@app.command()
-def record(
-    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
-    out: Path = typer.Option(..., "--out", help="MCAP file to write."),
-    connect: list[str] = typer.Option([], "--connect"),
-    run_id: Optional[str] = typer.Option(None, "--run"),
-    robots: Optional[int] = typer.Option(None, "--robots"),
-    seed: Optional[int] = typer.Option(None, "--seed"),
-    config: Optional[Path] = typer.Option(None, "--config"),
-) -> None:
-    """The recorder process: every message of a run into one MCAP file."""
-    from .transport.zenoh_bus import make_config, run_recorder
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
+                               "help_option_names": []})
+def record(ctx: typer.Context) -> None:
+    """The recorder process: every message of a run into one MCAP file. See `mrta record --help`."""
+    from .proc import main as proc_main
 
-    logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
-    sc = _scenario(scenario, robots, seed)
-    raise typer.Exit(run_recorder(sc, run_id or sc.name, make_config("client", connect=connect, file=config),
-                                  str(out), {"transport": "zenoh"}))
+    raise typer.Exit(proc_main(["record", *ctx.args]))
 
 
 @app.command()

@@ -60,6 +60,7 @@ class RunOptions:
     run_id: str | None = None
     router_config: Path | None = None
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed
+    robot_mode: str = "client"  # zenoh mode of robot processes: client (via the router) or peer
     start_timeout_s: float = 120.0
     finish_timeout_s: float = 600.0
     on_progress: Callable[[Progress], None] | None = None
@@ -171,7 +172,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     q: queue.SimpleQueue = queue.SimpleQueue()
-    py = [sys.executable, "-m", "node.cli"]
+    py = [sys.executable, "-m", "node.entry"]  # = `mrta`, without typer
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     procs: dict[int, subprocess.Popen] = {}
     recorder: subprocess.Popen | None = None
@@ -196,7 +197,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 files.append(f)
                 procs[k] = subprocess.Popen(
                     py + ["node", "--id", str(k)] + _child_args(scenario_path, scenario)
-                    + ["--run", run_id, "--connect", endpoint, "--start-timeout", str(opts.start_timeout_s)],
+                    + ["--run", run_id, "--connect", endpoint, "--mode", opts.robot_mode,
+                       "--start-timeout", str(opts.start_timeout_s)],
                     stdout=f, stderr=subprocess.STDOUT, env=env)
             deadline = time.monotonic() + opts.start_timeout_s + opts.finish_timeout_s
             last_ui = 0.0

@@ -15,7 +15,9 @@ Rules (DESIGN.md section 3; CC2420 / IEEE 802.15.4 figures):
 - Constructive interference: byte-identical frames in the same tick add up as one signal,
   optionally less reliable the more transmitters there are (``ci_loss_per_extra_tx``).
 - Capture: with differing frames, the strongest signal is decoded if it beats the sum of the
-  others plus noise by ``capture_db`` (3 dB, as in Cooja's MRM). Otherwise nothing is decoded.
+  others plus noise by ``capture_db`` (3 dB, as in Cooja's MRM) and is strictly the strongest.
+  Otherwise nothing is decoded. Noise counts only in ``logdistance``: ``udg`` decodes a lone
+  frame anywhere within ``range_m``.
 - At most one frame is decoded per receiver per tick; a transmitting node hears nothing.
 - 802.15.4 frames are at most 127 bytes; airtime is 32 us per byte at 250 kbps, plus the
   6-byte synchronisation header and length field.
@@ -134,7 +136,7 @@ def interferes(model: RadioModel, seed: int, sender: int, spos: tuple[float, flo
 def resolve(model: RadioModel, seed: int, tick: int, receiver: int, rpos: tuple[float, float],
             txs: Sequence[Tx]) -> Outcome:
     """What ``receiver`` at ``rpos``, listening during ``tick``, decodes from ``txs``."""
-    groups: dict[bytes, list] = {}  # frame -> [power mW, decodable, senders]
+    groups: dict[bytes, list] = {}  # frame -> [power mW, decodable, decodable senders, other senders]
     rx_, ry_ = rpos
     for tx in txs:
         if tx.sender == receiver:
@@ -144,16 +146,15 @@ def resolve(model: RadioModel, seed: int, tick: int, receiver: int, rpos: tuple[
             continue
         g = groups.get(tx.frame)
         if g is None:
-            groups[tx.frame] = [_dbm_to_mw(p), ok, [tx.sender]]
-        else:
-            g[0] += _dbm_to_mw(p)
-            g[1] = g[1] or ok
-            g[2].append(tx.sender)
+            g = groups[tx.frame] = [0.0, False, [], []]
+        g[0] += _dbm_to_mw(p)
+        g[1] = g[1] or ok
+        (g[2] if ok else g[3]).append(tx.sender)
     if not groups:
         return SILENCE
     # strongest signal first; equal powers ordered by the frame bytes (a total, arrival-free order)
     ranked = sorted(groups.items(), key=lambda kv: (-kv[1][0], kv[0]))
-    frame, (p_mw, decodable, senders) = ranked[0]
+    frame, (p_mw, decodable, heard, weak) = ranked[0]
     many = len(ranked) > 1
     failed = Outcome(Rx.COLLISION) if many else Outcome(Rx.LOST)
     if not decodable:
@@ -161,10 +162,16 @@ def resolve(model: RadioModel, seed: int, tick: int, receiver: int, rpos: tuple[
     if model.model == "logdistance" and p_mw < _dbm_to_mw(model.sensitivity_dbm):
         return failed
     others_mw = sum(g[0] for _, g in ranked[1:])
-    sinr_db = 10.0 * math.log10(p_mw / (_dbm_to_mw(model.noise_floor_dbm) + others_mw))
-    if sinr_db < model.capture_db:
-        return failed
-    reliability = (1.0 - model.loss_prob) * max(0.0, 1.0 - model.ci_loss_per_extra_tx * (len(senders) - 1))
+    # udg decides decodability by distance alone, so noise only matters to logdistance
+    noise_mw = _dbm_to_mw(model.noise_floor_dbm) if model.model == "logdistance" else 0.0
+    if others_mw + noise_mw > 0.0:
+        if p_mw <= others_mw or 10.0 * math.log10(p_mw / (noise_mw + others_mw)) < model.capture_db:
+            return failed  # (with capture_db = 0, equal powers still capture nothing)
+    # who was heard: the group's members that are decodable on their own (in logdistance a
+    # frame may only clear the sensitivity as the sum of several weak copies: then all of them)
+    senders = heard or weak
+    n_tx = len(heard) + len(weak)
+    reliability = (1.0 - model.loss_prob) * max(0.0, 1.0 - model.ci_loss_per_extra_tx * (n_tx - 1))
     if reliability < 1.0 and rng.uniform(seed, "rx", tick, receiver) >= reliability:
         return failed
     return Outcome(Rx.RX, tuple(sorted(senders)), frame, many)

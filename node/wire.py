@@ -20,6 +20,7 @@ Anything malformed raises :class:`Malformed`, which callers count and drop (a re
 from __future__ import annotations
 
 import json
+import math
 from typing import Any, NamedTuple
 
 import msgpack
@@ -55,7 +56,7 @@ def encode_air(r: AirRecord) -> bytes:
 
 
 def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
@@ -72,7 +73,7 @@ def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
         raise Malformed(f"bad tick/horizon {tick}/{horizon}")
     if expect_node is not None and node != expect_node:
         raise Malformed(f"record of node {node} published under node {expect_node}")
-    if action not in ACTION_NAMES:
+    if type(action) is not int or action not in ACTION_NAMES:
         raise Malformed(f"unknown action {action!r}")
     if action == TX:
         if not isinstance(frame, bytes) or not frame or len(frame) > MAX_FRAME_BYTES:

@@ -23,17 +23,19 @@ callbacks only enqueue bytes, all work happens in the robot's own loop.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import queue
 import signal
+import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import zenoh
 
 from ..robot import Robot
-from ..recorder import McapRecorder
 from ..scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -74,25 +76,64 @@ def _robot_of(key: str) -> int | None:
     return None
 
 
-def _wait_start(q: queue.SimpleQueue, expected: set[str], timeout_s: float, on_item) -> None:
+def _wait_start(inbox: "_Inbox", expected: set[str], timeout_s: float, on_item) -> None:
+    """Wait for every expected liveliness token; records that arrive meanwhile are kept."""
     present: set[str] = set()
     deadline = time.monotonic() + timeout_s
     while not expected <= present:
+        while inbox.items:
+            item = inbox.items.popleft()
+            if item[0] == ALIVE:
+                present.add(item[1])
+            elif item[0] == GONE:
+                present.discard(item[1])
+            else:
+                on_item(item)
+        if expected <= present:
+            break
         left = deadline - time.monotonic()
         if left <= 0:
             missing = sorted(expected - present)
             raise StartTimeout(f"gave up after {timeout_s:.0f} s waiting for {len(missing)} participants: "
                                f"{', '.join(m.rsplit('/alive/', 1)[1] for m in missing[:8])}")
-        try:
-            item = q.get(timeout=left)
-        except queue.Empty:
-            continue
-        if item[0] == ALIVE:
-            present.add(item[1])
-        elif item[0] == GONE:
-            present.discard(item[1])
-        else:
-            on_item(item)
+        inbox.missing = set()
+        inbox.wake.clear()
+        if not inbox.items:
+            inbox.wake.wait(left)
+
+
+class _Inbox:
+    """What subscriber callbacks hand to the robot's loop.
+
+    Callbacks only append; the loop is woken when the last neighbour it is waiting for has
+    been heard from (or on any control message), not on every record: on a small machine
+    each needless wake-up of 25 processes costs more than the protocol itself.
+    """
+
+    def __init__(self) -> None:
+        self.items: deque = deque()
+        self.missing: set[int] = set()
+        self.wake = threading.Event()
+
+    def air(self, j: int, data: bytes) -> None:
+        self.items.append((AIR, j, data))
+        m = self.missing
+        if j in m:
+            m.discard(j)
+            if not m:
+                self.wake.set()
+
+    def control(self, item: tuple) -> None:
+        self.items.append(item)
+        self.wake.set()
+
+    def wait(self, missing: set[int], timeout_s: float) -> bool:
+        """Sleep until every neighbour in ``missing`` sent something; False on timeout."""
+        self.missing = missing
+        self.wake.clear()
+        if self.items:  # arrived between the last drain and now
+            return True
+        return self.wake.wait(timeout_s)
 
 
 def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
@@ -100,19 +141,24 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
     """Body of ``mrta node``: one robot on the bus until the run ends. Returns an exit code."""
     robot = Robot(scenario, node)
     prefix = f"mrta/{run_id}"
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    put = q.put
+    inbox = _Inbox()
+    items = inbox.items
     with zenoh.open(conf) as session:
-        subs = [session.declare_subscriber(f"{prefix}/air/{j}",
-                                           (lambda s, j=j: put((AIR, j, s.payload.to_bytes()))))
+        # indirect=False: the callback (an append, never blocking, never calling Zenoh) runs on
+        # Zenoh's receiving thread instead of waking one extra Python thread per subscriber.
+        subs = [session.declare_subscriber(
+                    f"{prefix}/air/{j}",
+                    zenoh.handlers.Callback(lambda s, j=j: inbox.air(j, s.payload.to_bytes()), indirect=False))
                 for j in robot.neighbours]
-        subs.append(session.declare_subscriber(f"{prefix}/ack/{node}", lambda s: put((ACK, None, None))))
+        subs.append(session.declare_subscriber(f"{prefix}/ack/{node}", lambda s: inbox.control((ACK, None, None))))
         subs.append(session.liveliness().declare_subscriber(
             f"{prefix}/alive/**",
-            lambda s: put((ALIVE if s.kind == zenoh.SampleKind.PUT else GONE, str(s.key_expr), None)),
+            lambda s: inbox.control((ALIVE if s.kind == zenoh.SampleKind.PUT else GONE, str(s.key_expr), None)),
             history=True))
-        pubs = {t: session.declare_publisher(f"{prefix}/{t}/{node}", congestion_control=zenoh.CongestionControl.BLOCK,
-                                             express=(t == "air")) for t in ROBOT_TOPICS}
+        # Not express: letting Zenoh batch the records that cross the router together halved
+        # the CPU per tick and doubled the tick rate at 25 robots on 2 cores (mrta bench).
+        pubs = {t: session.declare_publisher(f"{prefix}/{t}/{node}", congestion_control=zenoh.CongestionControl.BLOCK)
+                for t in ROBOT_TOPICS}
         token = session.liveliness().declare_token(_alive_key(prefix, f"robot/{node}"))
         recorder_key = _alive_key(prefix, "recorder")
         state = {"acked": False, "recorder": True}
@@ -131,29 +177,36 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 state["acked"] = True
 
         try:
-            _wait_start(q, _expected_tokens(prefix, scenario.n), start_timeout_s, handle)
+            _wait_start(inbox, _expected_tokens(prefix, scenario.n), start_timeout_s, handle)
         except StartTimeout as e:
             log.error("robot %d: %s", node, e)
             token.undeclare()
             return 3
         code = 0
+        # The loop allocates no cycles; a collector walking every imported module from zenoh's
+        # threads cost more than the protocol itself (profiled with py-spy). Freeze and pause it.
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        shim = robot.shim
         while True:
             for topic, data in robot.advance():
                 pubs[topic].put(data)
             if robot.done and robot.neighbours_finished() and (state["acked"] or not state["recorder"]):
                 break
-            try:
-                handle(q.get(timeout=stall_timeout_s))
-            except queue.Empty:
-                log.error("robot %d: nothing heard for %.0f s at tick %d (waiting for %s); giving up",
-                          node, stall_timeout_s, robot.shim.tick, robot.shim.blocked_on)
-                code = 4
-                break
-            while True:  # take everything already queued before stepping again
-                try:
-                    handle(q.get_nowait())
-                except queue.Empty:
+            if not items:
+                if robot.done:
+                    missing = {j for j in robot.neighbours if not shim.finished(j)}
+                else:
+                    missing = {j for j in shim.live if shim.cover[j] <= shim.tick}
+                if not inbox.wait(missing, stall_timeout_s):
+                    log.error("robot %d: nothing heard for %.0f s at tick %d (waiting for %s); giving up",
+                              node, stall_timeout_s, shim.tick, sorted(missing))
+                    code = 4
                     break
+            while items:  # take everything already queued before stepping again
+                handle(items.popleft())
+        gc.enable()
         token.undeclare()
         for s in subs:
             s.undeclare()
@@ -162,6 +215,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
 
 def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, meta: dict[str, str]) -> int:
     """Body of ``mrta record``: write every message of the run until each robot finished or died."""
+    from ..recorder import McapRecorder  # not imported by robots: mcap pulls in importlib.metadata
+
     prefix = f"mrta/{run_id}"
     rec = McapRecorder(out, scenario, {"run_id": run_id, **meta})
     q: queue.SimpleQueue = queue.SimpleQueue()
@@ -182,6 +237,9 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                 lambda s: q.put((GONE, str(s.key_expr), None)) if s.kind == zenoh.SampleKind.DELETE else None)
             token = session.liveliness().declare_token(_alive_key(prefix, "recorder"))
             plen = len(prefix) + 1
+            gc.collect()
+            gc.freeze()
+            gc.disable()
             while pending and not stop["now"]:
                 try:
                     kind, key, payload = q.get(timeout=1.0)
@@ -200,6 +258,7 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                     k = _robot_of(key)
                     if k is not None:
                         pending.discard(k)
+            gc.enable()
             token.undeclare()
             sub.undeclare()
             live.undeclare()

@@ -1,0 +1,63 @@
+"""Entry points of the long-running processes: ``mrta node`` (one robot) and ``mrta record``.
+
+They are parsed with argparse, not typer, so that a robot process starts in a tenth of the
+time: 25 of them start at once on a small machine (and on a Raspberry Pi). ``mrta`` dispatches
+here before importing anything heavy (see :mod:`node.entry`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from .scenario import ScenarioError, load
+
+COMMANDS = ("node", "record")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--run", dest="run_id", default=None, help="run id shared by every process (default: scenario name)")
+    p.add_argument("--robots", type=int, default=None, help="override robots.count")
+    p.add_argument("--seed", type=int, default=None, help="override scenario.seed")
+    p.add_argument("--config", default=None, help="Zenoh JSON5 config file (see broker-configs/)")
+    p.add_argument("--mode", default="client", choices=("client", "peer"), help="Zenoh session mode")
+
+
+def parser() -> argparse.ArgumentParser:
+    top = argparse.ArgumentParser(prog="mrta")
+    sub = top.add_subparsers(dest="command", required=True)
+    n = sub.add_parser("node", help="one robot process on a Zenoh bus (what the launcher starts; what a robocar runs)")
+    n.add_argument("--id", type=int, required=True, help="robot id, 0-based")
+    _common(n)
+    n.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for every participant")
+    n.add_argument("--stall-timeout", type=float, default=120.0, help="seconds without any message before giving up")
+    r = sub.add_parser("record", help="the recorder process: every message of a run into one MCAP file")
+    _common(r)
+    r.add_argument("--out", required=True, help="MCAP file to write")
+    return top
+
+
+def main(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    try:
+        sc = load(args.scenario).with_overrides(robots=args.robots, seed=args.seed)
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from .transport.zenoh_bus import make_config, run_recorder, run_robot
+
+    run_id = args.run_id or sc.name
+    if args.command == "node":
+        if not 0 <= args.id < sc.n:
+            print(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {args.id}", file=sys.stderr)
+            return 2
+        logging.basicConfig(level=logging.INFO, format=f"robot {args.id}: %(levelname)s %(message)s")
+        return run_robot(sc, args.id, run_id, make_config(args.mode, connect=args.connect, file=args.config),
+                         start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout)
+    logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
+    return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config), args.out,
+                        {"transport": "zenoh"})

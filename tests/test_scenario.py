@@ -1,0 +1,174 @@
+"""Scenario files: the shipped ones load, bad ones raise ScenarioError naming file and field.
+
+Also the CLI contract: ``mrta run BAD.toml`` exits with code 2 and prints that message.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from node import scenario as scenario_mod
+from node.cli import app
+from node.scenario import ScenarioError
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+ALL = sorted(SCENARIOS.glob("*.toml"))
+
+
+# --- the shipped scenarios ----------------------------------------------------------------------
+
+def test_there_are_scenarios_to_check():
+    assert {p.name for p in ALL} >= {"demo.toml", "line.toml"}
+
+
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+def test_every_shipped_scenario_loads(path):
+    sc = scenario_mod.load(path)
+    assert sc.source == str(path)
+    assert sc.n >= 1 and len(sc.positions()) == sc.n
+    assert 0 <= sc.chaos.initiator < sc.n
+    assert sc.radio.interference_range_m >= sc.radio.range_m
+    assert sc.hop_diameter() is not None, "a shipped scenario must be connected"
+    assert sc.text == path.read_text()
+
+
+def test_demo_is_25_robots_and_multi_hop():
+    sc = scenario_mod.load(SCENARIOS / "demo.toml")
+    assert sc.name == "demo"
+    assert sc.n == 25
+    assert sc.hop_diameter() >= 4
+    assert sc.hop_diameter() == 8  # 5 x 5 grid, 4-neighbour connectivity: corner to corner
+    # diagonals (28.3 m) are not heard but do interfere
+    comm, inter = sc.comm_neighbours(), sc.interference_neighbours()
+    assert sorted(comm[0]) == [1, 5]
+    assert sorted(inter[0]) == [1, 5, 6]
+
+
+def test_line_is_a_chain():
+    sc = scenario_mod.load(SCENARIOS / "line.toml")
+    assert sc.n == 8 and sc.hop_diameter() == 7
+    assert sc.comm_neighbours()[3] == [2, 4]
+
+
+def test_explicit_layout_count_defaults_to_the_number_of_positions(tmp_path):
+    p = tmp_path / "explicit.toml"
+    p.write_text('[robots]\nlayout = "explicit"\npositions_m = [[0.0, 0.0], [10.0, 0.0], [20, 0]]\n')
+    sc = scenario_mod.load(p)
+    assert sc.n == 3 and sc.positions() == [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)]
+
+
+# --- bad inputs ---------------------------------------------------------------------------------
+
+BAD = {
+    "unknown section": ("[radios]\nrange_m = 25.0\n", "radios"),
+    "unknown field": ("[robots]\ncnt = 3\n", "robots.cnt"),
+    "unknown field in chaos": ("[chaos]\nslot_ms = 4\n", "chaos.slot_ms"),
+    "wrong type: string count": ('[robots]\ncount = "25"\n', "robots.count"),
+    "wrong type: float rounds": ("[chaos]\nrounds = 1.5\n", "chaos.rounds"),
+    "wrong type: bool count": ("[robots]\ncount = true\n", "robots.count"),
+    "wrong type: string range": ('[radio]\nrange_m = "far"\n', "radio.range_m"),
+    "wrong type: section is a value": ("robots = 5\n", "robots"),
+    "unknown model": ('[radio]\nmodel = "free-space"\n', "radio.model"),
+    "negative range": ("[radio]\nrange_m = -5.0\n", "radio.range_m"),
+    "zero range": ("[radio]\nrange_m = 0\n", "radio.range_m"),
+    "negative spacing": ("[robots]\nspacing_m = -1.0\n", "robots.spacing_m"),
+    "negative seed": ("[scenario]\nseed = -1\n", "scenario.seed"),
+    "interference below range": ("[radio]\nrange_m = 30.0\ninterference_range_m = 20.0\n",
+                                 "radio.interference_range_m"),
+    "initiator out of range": ("[robots]\ncount = 4\n[chaos]\ninitiator = 4\n", "chaos.initiator"),
+    "negative initiator": ("[chaos]\ninitiator = -1\n", "chaos.initiator"),
+    "explicit count mismatch": ('[robots]\ncount = 3\nlayout = "explicit"\npositions_m = [[0, 0], [10, 0]]\n',
+                                "robots.count"),
+    "positions without explicit layout": ('[robots]\ncount = 2\npositions_m = [[0, 0], [10, 0]]\n',
+                                          "robots.positions_m"),
+    "bad position": ('[robots]\nlayout = "explicit"\npositions_m = [[0, 0], [10]]\n', "robots.positions_m"),
+    "timeout window reversed": ("[chaos]\ntimeout_min_slots = 7\ntimeout_max_slots = 3\n",
+                                "chaos.timeout_max_slots"),
+    "max_slots beyond a period": ("[chaos]\nslot_us = 4000\nperiod_ms = 100\nmax_slots = 26\n", "chaos.max_slots"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_scenarios_raise_an_error_naming_file_and_field(tmp_path, case):
+    text, field = BAD[case]
+    p = tmp_path / "bad_scenario.toml"
+    p.write_text(text)
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.load(p)
+    e = ei.value
+    assert e.source == str(p)
+    assert e.field == field
+    msg = str(e)
+    assert msg.startswith(f"{p}: {field}: expected "), msg
+    assert e.expected and e.expected in msg
+
+
+def test_the_error_says_what_was_expected_and_what_was_given(tmp_path):
+    p = tmp_path / "neg.toml"
+    p.write_text("[radio]\nrange_m = -5.0\n")
+    with pytest.raises(ScenarioError, match=r"radio\.range_m: expected a number > 0 \(metres\), got -5\.0"):
+        scenario_mod.load(p)
+
+
+def test_unknown_field_lists_the_known_ones(tmp_path):
+    p = tmp_path / "typo.toml"
+    p.write_text("[robots]\ncnt = 3\n")
+    with pytest.raises(ScenarioError, match="count") as ei:
+        scenario_mod.load(p)
+    assert "spacing_m" in str(ei.value)
+
+
+def test_toml_syntax_error_names_the_file(tmp_path):
+    p = tmp_path / "broken.toml"
+    p.write_text("[robots\ncount = \n")
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.load(p)
+    msg = str(ei.value)
+    assert msg.startswith(f"{p}: ") and "TOML" in msg
+    assert "line 1" in msg  # where the syntax error is
+
+
+def test_missing_file_is_a_scenario_error(tmp_path):
+    p = tmp_path / "nope.toml"
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.load(p)
+    assert str(p) in str(ei.value)
+
+
+def test_parse_names_its_source():
+    with pytest.raises(ScenarioError, match=r"^inline: robots\.count: "):
+        scenario_mod.parse("[robots]\ncount = 0\n", "inline")
+
+
+def test_overrides_are_validated():
+    sc = scenario_mod.load(SCENARIOS / "demo.toml")
+    assert sc.with_overrides(robots=9).n == 9
+    with pytest.raises(ScenarioError, match="robots.count"):
+        sc.with_overrides(robots=0)
+    with pytest.raises(ScenarioError, match="chaos.initiator"):
+        scenario_mod.parse("[chaos]\ninitiator = 5\n", "x").with_overrides(robots=5)
+
+
+# --- the CLI ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("case", ["unknown field", "negative range", "interference below range",
+                                  "initiator out of range", "explicit count mismatch"])
+def test_cli_run_with_a_bad_scenario_exits_2_with_the_message(tmp_path, case):
+    text, field = BAD[case]
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    result = CliRunner().invoke(app, ["run", str(p), "--transport", "inproc", "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2, result.output
+    assert f"{p}: {field}: expected" in result.output
+    assert not (tmp_path / "out").exists(), "nothing may run on a bad scenario"
+
+
+def test_cli_run_with_a_toml_syntax_error_exits_2(tmp_path):
+    p = tmp_path / "broken.toml"
+    p.write_text("this is = = not toml\n")
+    result = CliRunner().invoke(app, ["run", str(p), "--transport", "inproc", "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2, result.output
+    assert str(p) in result.output and "TOML" in result.output
