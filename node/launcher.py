@@ -59,6 +59,7 @@ class RunOptions:
     transport: str = "zenoh"
     run_id: str | None = None
     router_config: Path | None = None
+    listen: str | None = None  # the embedded router's endpoint (default: a free loopback port)
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed
     robot_mode: str = "client"  # zenoh mode of robot processes: client (via the router) or peer
     start_timeout_s: float = 120.0
@@ -165,7 +166,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     scenario_path.write_text(scenario.text)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = opts.listen or f"tcp/127.0.0.1:{free_port()}"
     router_file = opts.router_config or (BROKER_CONFIGS / "embedded.json5")
     conf = make_config("router", listen=[endpoint], file=router_file if router_file.exists() else None)
     prog = Progress(scenario.chaos.rounds, scenario.n)

@@ -25,6 +25,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="override scenario.seed")
     p.add_argument("--config", default=None, help="Zenoh JSON5 config file (see broker-configs/)")
     p.add_argument("--mode", default="client", choices=("client", "peer"), help="Zenoh session mode")
+    p.add_argument("--connect-timeout", type=float, default=60.0,
+                   help="seconds to keep retrying the endpoints when the router is not up yet")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -56,8 +58,10 @@ def main(argv: list[str]) -> int:
             print(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {args.id}", file=sys.stderr)
             return 2
         logging.basicConfig(level=logging.INFO, format=f"robot {args.id}: %(levelname)s %(message)s")
-        return run_robot(sc, args.id, run_id, make_config(args.mode, connect=args.connect, file=args.config),
+        return run_robot(sc, args.id, run_id, make_config(args.mode, connect=args.connect, file=args.config,
+                                   connect_timeout_ms=int(args.connect_timeout * 1000)),
                          start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout)
     logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
-    return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config), args.out,
+    return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config,
+                                   connect_timeout_ms=int(args.connect_timeout * 1000)), args.out,
                         {"transport": "zenoh"})

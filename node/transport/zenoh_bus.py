@@ -2,7 +2,7 @@
 
 Key space (``<run>`` is a run id, so that runs never hear each other)::
 
-    mrta/<run>/air/<k>          air records of robot k (express, congestion control BLOCK)
+    mrta/<run>/air/<k>          air records of robot k (congestion control BLOCK)
     mrta/<run>/rx/<k>           robot k's reception reports
     mrta/<run>/event/<k>        robot k's protocol events (JSON)
     mrta/<run>/result/<k>       robot k's final result (JSON)
@@ -49,12 +49,17 @@ class StartTimeout(RuntimeError):
 
 
 def make_config(mode: str, connect: list[str] | tuple = (), listen: list[str] | tuple = (),
-                file: str | Path | None = None) -> zenoh.Config:
-    """One place builds every Zenoh config: a broker-configs file (optional) plus overrides."""
+                file: str | Path | None = None, connect_timeout_ms: int | None = None) -> zenoh.Config:
+    """One place builds every Zenoh config: a broker-configs file (optional) plus overrides.
+
+    ``connect_timeout_ms`` makes opening the session keep retrying the endpoints that long
+    (a robot started before its router)."""
     conf = zenoh.Config.from_file(str(file)) if file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if connect_timeout_ms is not None:
+        conf.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_ms)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -1,0 +1,112 @@
+"""Real multi-process runs: an embedded Zenoh router, a recorder and one OS process per robot."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import zenoh
+
+from analysis import log
+from node.launcher import RunOptions, free_port, launch
+from node.scenario import load
+from node.transport.zenoh_bus import make_config
+
+pytestmark = pytest.mark.zenoh
+
+
+def _comparable(summary: dict) -> list[dict]:
+    return summary["per_round"]
+
+
+def test_eight_processes_match_inproc_exactly(tmp_path, scenario_file):
+    sc = load(scenario_file("line.toml", rounds=1))
+    assert sc.n >= 8
+    z = launch(sc, RunOptions(out=tmp_path / "zenoh", transport="zenoh"))
+    i = launch(sc, RunOptions(out=tmp_path / "inproc", transport="inproc"))
+    assert z["dead"] == [] and z["exit_codes"] == {str(k): 0 for k in range(sc.n)}
+    assert z["recorder_exit_code"] == 0
+    r0 = z["per_round"][0]
+    assert r0["nodes_complete"] == sc.n and r0["agree"]
+    assert _comparable(z) == _comparable(i)
+    # the same receptions, tick by tick and node by node, in both recordings
+    rz, ri = log.receptions(tmp_path / "zenoh" / "run.mcap"), log.receptions(tmp_path / "inproc" / "run.mcap")
+    assert set(rz) == set(range(sc.n))
+    assert rz == ri
+    assert sum(1 for entries in rz.values() for _, kind, _ in entries if kind == 1) > 0
+    # results recorded by the recorder equal what the launcher summarised
+    recorded = {r["node"]: r for r in log.json_messages(tmp_path / "zenoh" / "run.mcap", "result")}
+    assert sorted(recorded) == list(range(sc.n))
+    meta = log.metadata(tmp_path / "zenoh" / "run.mcap")["run"]
+    assert meta["seed"] == str(sc.seed) and meta["robots"] == str(sc.n) and "[chaos]" in meta["scenario_toml"]
+
+
+def test_demo_25_processes_complete_and_agree(tmp_path):
+    sc = load("scenarios/demo.toml").with_overrides(seed=5)
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh"))
+    i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
+    assert z["dead"] == []
+    assert all(r["nodes_complete"] == 25 and r["agree"] for r in z["per_round"])
+    assert _comparable(z) == _comparable(i)
+    assert (tmp_path / "z" / "summary.json").exists() and (tmp_path / "z" / "run.mcap").stat().st_size > 0
+
+
+def test_killed_robot_neither_hangs_nor_crashes_the_others(tmp_path, scenario_file):
+    sc = load(scenario_file("line.toml", rounds=3))
+    victim = 3
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", kill={victim: 1}))
+    assert z["dead"] == [victim]
+    assert z["exit_codes"][str(victim)] != 0
+    survivors = [k for k in range(sc.n) if k != victim]
+    assert z["survivors"] == survivors
+    assert all(z["exit_codes"][str(k)] == 0 for k in survivors)
+    # round 0 ran before the kill: everyone completed it
+    assert z["per_round"][0]["nodes_complete"] == sc.n - 1 and z["per_round"][0]["agree"]
+    # on a line the dead robot cuts the network: nobody can complete rounds 1 and 2, but every
+    # survivor still reports them (radio-on time and all)
+    for r in z["per_round"][1:]:
+        assert r["nodes_complete"] == 0
+        assert sorted(map(int, r["radio_on_s"])) == survivors
+    recorded = {r["node"] for r in log.json_messages(tmp_path / "z" / "run.mcap", "result")}
+    assert recorded == set(survivors)
+    lost = [e for e in log.json_messages(tmp_path / "z" / "run.mcap", "event") if e["kind"] == "neighbour_lost"]
+    assert {e["neighbour"] for e in lost} == {victim}
+    assert {e["node"] for e in lost} >= {victim - 1, victim + 1}
+
+
+def test_malformed_air_records_are_counted_and_dropped(tmp_path, scenario_file):
+    sc = load(scenario_file("line.toml", rounds=3))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run_id = "malformed-test"
+    target = 2
+    sent = threading.Event()
+    errors: list[BaseException] = []
+
+    def rogue() -> None:
+        try:
+            started = threading.Event()
+            conf = make_config("client", connect=[endpoint], connect_timeout_ms=60_000)  # router not up yet
+            with zenoh.open(conf) as s:
+                def on_air(sample):
+                    started.set()
+                sub = s.declare_subscriber(f"mrta/{run_id}/air/{target}", on_air)
+                assert started.wait(120), "robot never published"
+                for junk in (b"garbage", b"\x93\x01\x02\x03", b"\xc1", b""):
+                    s.put(f"mrta/{run_id}/air/{target}", junk,
+                          congestion_control=zenoh.CongestionControl.BLOCK)
+                sent.set()
+                sub.undeclare()
+        except BaseException as e:  # surfaced by the assertion below
+            errors.append(e)
+
+    t = threading.Thread(target=rogue, daemon=True)
+    t.start()
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", listen=endpoint, run_id=run_id))
+    t.join(30)
+    assert not errors and sent.is_set()
+    assert z["dead"] == []
+    assert z["malformed"] > 0
+    assert all(r["nodes_complete"] == sc.n and r["agree"] for r in z["per_round"])
+    events = [e for e in log.json_messages(tmp_path / "z" / "run.mcap", "event") if e["kind"] == "malformed"]
+    assert events and {e["sender"] for e in events} == {target}
+    assert {e["node"] for e in events} <= {target - 1, target + 1, target - 2, target + 2}
