@@ -9,7 +9,9 @@ virtual time and idle stretches cost one record.
 
 Rules (DESIGN.md section 3):
 - One record per node per tick, or one for a whole stretch [tick, horizon) in which the node
-  promises not to transmit (radio off between rounds, or listening with nothing to send yet).
+  transmits at most in its first tick (radio off between rounds, listening with nothing to send
+  yet, or a transmission followed by the slots the node already knows it will only listen).
+  Records produced before the transport next publishes are merged that way.
 - A node's records are contiguous: each starts where the previous one's horizon ended.
 - Reception is :func:`radio.resolve` of the records' transmissions, never of arrival order.
 - A neighbour that dies stops being waited for beyond the ticks its records already covered.
@@ -106,8 +108,14 @@ class RadioShim:
         return s
 
     def _record(self, kind: int, frame: bytes | None, until: int) -> None:
+        out = self._out
+        if kind != TX and out and out[-1].horizon == self.tick:
+            # Not yet published and nothing to transmit: the previous record's promise simply
+            # extends (after a TX, the next slot's LISTEN rides on the TX record).
+            out[-1] = out[-1]._replace(horizon=until)
+            return
         x, y = self.pos
-        self._out.append(AirRecord(self.node, self.tick, until, kind, frame, x, y, self.power))
+        out.append(AirRecord(self.node, self.tick, until, kind, frame, x, y, self.power))
 
     # --- the loop ----------------------------------------------------------------------------
     def step(self) -> bool:

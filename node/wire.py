@@ -6,7 +6,9 @@ Air record (topic ``mrta/<run>/air/<node>``), a msgpack array::
 
 ``action`` is OFF (0), LISTEN (1) or TX (2) during ``tick``; ``frame`` is the 802.15.4 PSDU
 when transmitting, else nil. ``horizon`` (> tick) promises that the node does not transmit in
-any tick t with tick < t < horizon: one record covers [tick, horizon).
+any tick t with tick < t < horizon: one record covers [tick, horizon). (What the node does in
+those later ticks, listen or sleep, is its own business: its reception report says when it
+listened.)
 
 Reception report (topic ``rx``), a msgpack array ``[version, node, [[tick, kind, [senders]], ...]]``
 in tick order: what the node decoded in every tick it listened (kind per :class:`radio.Rx`).
@@ -78,8 +80,6 @@ def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
     if action == TX:
         if not isinstance(frame, bytes) or not frame or len(frame) > MAX_FRAME_BYTES:
             raise Malformed("TX record without a valid frame")
-        if horizon != tick + 1:
-            raise Malformed("a TX record covers exactly one tick")
     elif frame is not None:
         raise Malformed("frame on a non-TX record")
     if not (_num(x) and _num(y) and _num(p)):

@@ -99,7 +99,6 @@ MALFORMED = {
     "TX with empty frame": raw(*good_fields(frame=b"")),
     "TX with a str frame": raw(*good_fields(frame="hello")),
     "TX oversize frame": raw(*good_fields(frame=b"\x00" * 128)),
-    "TX covering two ticks": raw(*good_fields(horizon=12)),
     "LISTEN with a frame": raw(*good_fields(action=LISTEN)),
     "OFF with a frame": raw(*good_fields(action=OFF, horizon=50)),
     "string position": raw(*good_fields(x="20")),
@@ -116,6 +115,12 @@ def test_malformed_bytes_raise_malformed(name):
 
 def test_malformed_is_a_value_error_so_callers_can_count_it():
     assert issubclass(Malformed, ValueError)
+
+
+def test_a_tx_record_may_promise_silence_after_its_tick():
+    # TX at tick 10, and no transmission in tick 11: one record covers [10, 12)
+    rec = wire.decode_air(raw(*good_fields(horizon=12)))
+    assert (rec.tick, rec.horizon, rec.action) == (10, 12, TX) and rec.frame
 
 
 def test_wrong_node_for_the_key_raises_malformed():
