@@ -25,7 +25,7 @@ class MaxApp:
     def value_of(seed: int, node: int, round_no: int) -> int:
         return rng.mix64(seed, "max-value", round_no, node) & 0xFFFFFFFF
 
-    def initial(self, round_no: int) -> int:
+    def initial(self, round_no: int, now_us: int = 0) -> int:
         return self.value_of(self.seed, self.node, round_no)
 
     def merge(self, local: int, received: int) -> int:
@@ -43,6 +43,15 @@ class MaxApp:
     def expected(cls, seed: int, nodes: list[int], round_no: int) -> int:
         """What a complete round must agree on (for checks and summaries)."""
         return max(cls.value_of(seed, k, round_no) for k in nodes)
+
+
+def make_app(scenario, node: int, pos, bid_override=None):
+    """The Chaos application a scenario asks for, for robot ``node`` at ``pos``."""
+    if scenario.chaos.app == "alloc":
+        from . import allocapp
+
+        return allocapp.make(scenario, node, pos, node == scenario.chaos.initiator, bid_override)
+    return MaxApp(node, scenario.seed)
 
 
 APPS = {"max": MaxApp}

@@ -21,6 +21,10 @@ Frame (8-byte header, as the paper's Chaos implementation)::
     flags (little-endian bit i = node i) | payload (application-encoded)
 
 The application is a :class:`ChaosApp`: initial value per round, merge, encode, decode.
+Optional hooks: ``flags_len`` (a fixed flags field, e.g. the paper's 103 bytes),
+``wants_round(r, now_us)`` (False: sit this round out, radio off), ``finished(now_us)``
+(True: radio off for the rest of the run) and ``finish(r, value, complete, now_us)`` (called
+when the node's radio goes off for the round; its dict is merged into the round's result).
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ HEADER_BYTES = _HDR.size  # 8
 class ChaosApp(Protocol):
     app_id: int
 
-    def initial(self, round_no: int) -> Any: ...
+    def initial(self, round_no: int, now_us: int) -> Any: ...
     def merge(self, local: Any, received: Any) -> Any: ...
     def encode(self, value: Any) -> bytes: ...
     def decode(self, data: bytes) -> Any: ...  # raises ValueError on garbage
@@ -70,7 +74,9 @@ class Chaos:
     def __init__(self, node: int, n_nodes: int, cfg: ChaosConfig, app: ChaosApp, rng: random.Random):
         self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng
         self.full = (1 << n_nodes) - 1
-        self.flags_len = (n_nodes + 7) // 8
+        self.flags_len = getattr(app, "flags_len", None) or (n_nodes + 7) // 8
+        if self.flags_len * 8 < n_nodes:
+            raise ValueError(f"{self.flags_len} flag bytes cannot hold {n_nodes} nodes")
         self.st: RoundState | None = None
         self.events: list[dict] = []
         self.results: list[dict] = []
@@ -112,7 +118,12 @@ class Chaos:
     # --- the state machine ----------------------------------------------------------------------
     def _start_round(self, r: int, tick: int) -> None:
         init = self.node == self.cfg.initiator
-        self.st = RoundState(round=r, start=tick, flags=1 << self.node, value=self.app.initial(r),
+        now_us = tick * self.cfg.slot_us
+        wants = getattr(self.app, "wants_round", None)
+        if wants is not None and not wants(r, now_us):
+            self.st = RoundState(round=r, start=tick, flags=0, value=None, joined=False, tx_next=False, off_slot=0)
+            return
+        self.st = RoundState(round=r, start=tick, flags=1 << self.node, value=self.app.initial(r, now_us),
                              joined=init, tx_next=init)
         if self.n == 1:
             self.st.complete, self.st.complete_slot = True, 0
@@ -121,12 +132,17 @@ class Chaos:
     def _finish(self, tick: int, why: str) -> None:
         st = self.st
         st.off_slot = tick - st.start
-        self._event(tick, "off", slot=st.off_slot, why=why, complete=st.complete)
-        self.results.append({
+        result = {
             "round": st.round, "complete": st.complete, "complete_slot": st.complete_slot,
             "off_slot": st.off_slot, "flags_set": bin(st.flags).count("1"), "value": st.value,
             "bad_frames": st.bad_frames,
-        })
+        }
+        finish = getattr(self.app, "finish", None)
+        if finish is not None:
+            result.update(finish(st.round, st.value, st.complete, tick * self.cfg.slot_us))
+        extra = {"allocated": len(result["allocation"])} if "allocation" in result else {}
+        self._event(tick, "off", slot=st.off_slot, why=why, complete=st.complete, **extra)
+        self.results.append(result)
 
     def on_tick(self, tick: int) -> Action:
         r = self.round_of(tick)
@@ -145,6 +161,9 @@ class Chaos:
             elif slot >= self.cfg.max_slots:
                 self._finish(tick, "max_slots")
         if st.off_slot is not None:
+            done = getattr(self.app, "finished", None)
+            if done is not None and done(tick * self.cfg.slot_us):
+                return Action(OFF, until=self.cfg.end_tick)
             return Action(OFF, until=self.cfg.round_start_tick(r + 1))
         timed_out = st.timeout_at is not None and tick >= st.timeout_at
         if st.tx_next or timed_out:

@@ -17,9 +17,9 @@ REPO = Path(__file__).resolve().parent.parent
 DEMO = REPO / "scenarios" / "demo.toml"
 
 
-def _scenario(path: Path, robots: Optional[int], seed: Optional[int]) -> Scenario:
+def _scenario(path: Path, robots: Optional[int], seed: Optional[int], **more) -> Scenario:
     try:
-        return load(path).with_overrides(robots=robots, seed=seed)
+        return load(path).with_overrides(robots=robots, seed=seed, **more)
     except ScenarioError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
@@ -45,6 +45,9 @@ def run(
     out: Path = typer.Option(Path("out"), "--out", help="Output folder for run.mcap and summary.json."),
     transport: str = typer.Option("zenoh", "--transport", help="zenoh (a process per robot) or inproc."),
     kill: list[str] = typer.Option([], "--kill", help="Fault injection: SIGKILL robot K at the start of round R (K@R)."),
+    strategy: Optional[str] = typer.Option(None, "--strategy", help="dbta, dbta1..dbta5, ibta, aata (override)."),
+    tasks: Optional[int] = typer.Option(None, "--tasks", help="Override tasks.count."),
+    pattern: Optional[str] = typer.Option(None, "--pattern", help="static, continuous, spiking (override)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
 ) -> None:
     """Run a scenario: robots, an embedded Zenoh router and a recorder; print the summary."""
@@ -59,10 +62,12 @@ def run(
     if transport not in TRANSPORTS:
         typer.echo(f"error: --transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}", err=True)
         raise typer.Exit(2)
-    sc = _scenario(scenario, robots, seed)
+    sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern)
     console = Console(stderr=True)
     diameter = sc.hop_diameter()
-    console.print(f"[bold]{sc.name}[/]: {sc.n} robots, {sc.chaos.rounds} Chaos rounds of '{sc.chaos.app}', "
+    what = (f"{sc.allocation.strategy} on {sc.tasks.count} {sc.tasks.pattern} tasks, up to {sc.chaos.rounds} rounds"
+            if sc.chaos.app == "alloc" else f"{sc.chaos.rounds} Chaos rounds of '{sc.chaos.app}'")
+    console.print(f"[bold]{sc.name}[/]: {sc.n} robots, {what}, "
                   f"seed {sc.seed}, transport {transport}, hop diameter "
                   f"{diameter if diameter is not None else 'inf (disconnected!)'}")
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
@@ -72,6 +77,9 @@ def run(
         def show(p) -> None:
             if p.phase == "starting":
                 desc = f"starting: {p.started}/{p.robots} robots up"
+            elif p.tasks:
+                desc = (f"{p.phase}: round {max(p.offs, default=0) + 1}, {sum(p.allocated.values())}/{p.tasks} "
+                        f"tasks allocated" + (f", dead {sorted(p.dead)}" if p.dead else ""))
             else:
                 r = max(p.offs, default=0)
                 desc = f"{p.phase}: round {min(r + 1, p.rounds)}/{p.rounds}" + (f", dead {sorted(p.dead)}" if p.dead else "")
@@ -80,10 +88,18 @@ def run(
         summary = launch(sc, RunOptions(out=out, transport=transport, kill=_parse_kill(kill), on_progress=show))
     table = Table(title=f"{summary['scenario']} - {summary['robots']} robots, seed {summary['seed']}, "
                         f"{summary['transport']}")
-    for h in TABLE_HEADER:
-        table.add_column(h, justify="right")
-    for row in table_rows(summary):
-        table.add_row(*row)
+    if summary["app"] == "alloc":
+        from analysis.summary import ALLOC_HEADER, alloc_rows
+
+        table.add_column("metric")
+        table.add_column("value", justify="right")
+        for row in alloc_rows(summary):
+            table.add_row(*row)
+    else:
+        for h in TABLE_HEADER:
+            table.add_column(h, justify="right")
+        for row in table_rows(summary):
+            table.add_row(*row)
     Console().print(table)
     t = summary.get("timing", {})
     Console().print(f"virtual {summary['virtual_s']:.3f} s, wall {summary['wall_s']:.2f} s "

@@ -42,13 +42,17 @@ class Progress:
     """What the launcher knows while a run goes on (fed to a display callback)."""
     rounds: int
     robots: int
+    tasks: int = 0  # allocation runs: progress is tasks allocated, not rounds
     started: int = 0  # robots whose process announced itself (zenoh) / all (inproc)
     offs: dict[int, int] = field(default_factory=dict)  # round -> robots done with it
     dead: set[int] = field(default_factory=set)
+    allocated: dict[int, int] = field(default_factory=dict)  # round -> tasks allocated (max over robots)
     phase: str = "starting"
 
     @property
     def fraction(self) -> float:
+        if self.tasks:
+            return min(1.0, sum(self.allocated.values()) / self.tasks)
         done = sum(min(v, self.robots) for v in self.offs.values())
         return done / max(1, self.rounds * self.robots)
 
@@ -92,6 +96,8 @@ def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], n
         w[0] = min(w[0], now)
     elif ev.get("kind") == "off" and r is not None:
         prog.offs[r] = prog.offs.get(r, 0) + 1
+        if "allocated" in ev:
+            prog.allocated[r] = max(prog.allocated.get(r, 0), ev["allocated"])
         w = round_walls.setdefault(r, [now])
         if len(w) == 1:
             w.append(now)
@@ -117,7 +123,7 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     from .transport import inproc
 
     t0 = time.monotonic()
-    prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running")
+    prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running", tasks=_n_tasks(scenario))
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"})
@@ -151,8 +157,17 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     return s
 
 
+def _n_tasks(scenario: Scenario) -> int:
+    return len(scenario.task_list()) if scenario.chaos.app == "alloc" else 0
+
+
 def _child_args(scenario_path: Path, scenario: Scenario) -> list[str]:
-    return [str(scenario_path), "--robots", str(scenario.n), "--seed", str(scenario.seed)]
+    """The overrides that turned the file into ``scenario``, for every child process."""
+    args = [str(scenario_path), "--robots", str(scenario.n), "--seed", str(scenario.seed)]
+    if scenario.allocation.strategy != "none":
+        args += ["--strategy", scenario.allocation.strategy, "--tasks", str(scenario.tasks.count),
+                 "--pattern", scenario.tasks.pattern]
+    return args
 
 
 def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) -> dict:
@@ -162,14 +177,16 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
 
     t0 = time.monotonic()
     prefix = f"mrta/{run_id}"
-    scenario_path = out / "scenario.toml"
-    scenario_path.write_text(scenario.text)
+    (out / "scenario.toml").write_text(scenario.text)  # for the record
+    # children read the original file when there is one, so that relative task files resolve
+    src = Path(scenario.source)
+    scenario_path = src if src.is_file() else out / "scenario.toml"
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     endpoint = opts.listen or f"tcp/127.0.0.1:{free_port()}"
     router_file = opts.router_config or (BROKER_CONFIGS / "embedded.json5")
     conf = make_config("router", listen=[endpoint], file=router_file if router_file.exists() else None)
-    prog = Progress(scenario.chaos.rounds, scenario.n)
+    prog = Progress(scenario.chaos.rounds, scenario.n, tasks=_n_tasks(scenario))
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     q: queue.SimpleQueue = queue.SimpleQueue()

@@ -23,6 +23,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", dest="run_id", default=None, help="run id shared by every process (default: scenario name)")
     p.add_argument("--robots", type=int, default=None, help="override robots.count")
     p.add_argument("--seed", type=int, default=None, help="override scenario.seed")
+    p.add_argument("--strategy", default=None, help="override allocation.strategy")
+    p.add_argument("--tasks", type=int, default=None, help="override tasks.count")
+    p.add_argument("--pattern", default=None, help="override tasks.pattern")
     p.add_argument("--config", default=None, help="Zenoh JSON5 config file (see broker-configs/)")
     p.add_argument("--mode", default="client", choices=("client", "peer"), help="Zenoh session mode")
     p.add_argument("--connect-timeout", type=float, default=60.0,
@@ -46,7 +49,8 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
     try:
-        sc = load(args.scenario).with_overrides(robots=args.robots, seed=args.seed)
+        sc = load(args.scenario).with_overrides(robots=args.robots, seed=args.seed, strategy=args.strategy,
+                                                tasks=args.tasks, pattern=args.pattern)
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 
 from . import rng
-from .apps import APPS
+from .apps import make_app
 from .chaos import Chaos
 from .scenario import Scenario
 from .shim import RadioShim
@@ -28,7 +28,7 @@ RX_BATCH = 256
 
 
 class Robot:
-    def __init__(self, scenario: Scenario, node: int, positions=None, neighbours=None):
+    def __init__(self, scenario: Scenario, node: int, positions=None, neighbours=None, bid_override=None):
         if not 0 <= node < scenario.n:
             raise ValueError(f"robot id {node} is outside 0..{scenario.n - 1}")
         self.scenario, self.id = scenario, node
@@ -36,7 +36,7 @@ class Robot:
         nbrs = (neighbours or scenario.interference_neighbours())[node]
         self.neighbours = list(nbrs)
         cfg = scenario.chaos
-        self.app = APPS[cfg.app](node, scenario.seed)
+        self.app = make_app(scenario, node, pos, bid_override)
         self.protocol = Chaos(node, scenario.n, cfg, self.app, rng.stream(scenario.seed, "chaos", node))
         self.shim = RadioShim(node, pos, scenario.radio.tx_power_dbm, self.neighbours, scenario.radio,
                               scenario.seed, cfg.slot_us, cfg.end_tick, self.protocol,
@@ -108,6 +108,7 @@ class Robot:
             s = self.shim.stats.get(r["round"])
             stats = s.__dict__ if s else {}
             rounds.append({**r, **stats})
-        return {"node": self.id, "rounds": rounds, "malformed": self.malformed,
+        extra = self.app.summary() if hasattr(self.app, "summary") else {}
+        return {"node": self.id, "rounds": rounds, "malformed": self.malformed, **extra,
                 "neighbours": self.neighbours, "lost_neighbours": {str(k): v for k, v in self.lost.items()},
                 "end_tick": self.shim.end_tick, "rx_entries": self._rx_sent}

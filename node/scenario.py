@@ -18,6 +18,35 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .radio import MODELS, RadioModel, interferes, link
+from .tasks import PATTERNS, TasksConfig
+
+STRATEGIES = ("none", "dbta", "ibta", "aata", "dbta1", "dbta2", "dbta3", "dbta4", "dbta5")
+LAYOUT_NAMES = ("2x103", "20x13")
+
+
+@dataclass(frozen=True)
+class AllocConfig:
+    """How tasks are allocated: ``strategy`` none (plain Chaos app), dbta (DBTA_i with i = bids),
+    dbta1..dbta5, ibta or aata."""
+    strategy: str = "none"
+    bids: int = 2
+    layout: str = "2x103"
+    rule: str = "algorithm2"
+    initiator_bids: int = 1  # Algorithm 1: the initiator starts with its best bid
+    speed_mps: float = 1.0
+    max_rounds: int = 600
+
+    @property
+    def kind(self) -> str:
+        return "dbta" if self.strategy.startswith("dbta") else self.strategy
+
+    @property
+    def i(self) -> int:
+        if self.strategy == "ibta":
+            return 1
+        if self.strategy.startswith("dbta") and len(self.strategy) > 4:
+            return int(self.strategy[4:])
+        return self.bids
 
 
 class ScenarioError(ValueError):
@@ -76,6 +105,8 @@ class Scenario:
     robots: Robots = field(default_factory=Robots)
     radio: RadioModel = field(default_factory=RadioModel)
     chaos: ChaosConfig = field(default_factory=ChaosConfig)
+    tasks: TasksConfig = field(default_factory=TasksConfig)
+    allocation: AllocConfig = field(default_factory=AllocConfig)
     text: str = ""  # the TOML it was read from, recorded in the MCAP metadata
 
     @property
@@ -89,8 +120,28 @@ class Scenario:
     def positions(self) -> list[tuple[float, float]]:
         return robot_positions(self.robots, self.seed)
 
-    def with_overrides(self, robots: int | None = None, seed: int | None = None) -> "Scenario":
+    def task_list(self):
+        from .tasks import generate
+
+        base = Path(self.source).parent if self.source and not self.source.startswith("<") else None
+        return generate(self.tasks, self.seed, base)
+
+    def with_overrides(self, robots: int | None = None, seed: int | None = None, strategy: str | None = None,
+                       tasks: int | None = None, pattern: str | None = None) -> "Scenario":
         s = self
+        if strategy is not None:
+            if strategy not in STRATEGIES:
+                raise ScenarioError("--strategy", "allocation.strategy", f"one of {', '.join(STRATEGIES)}", strategy)
+            s = replace(s, allocation=replace(s.allocation, strategy=strategy))
+        if tasks is not None:
+            if tasks < 0:
+                raise ScenarioError("--tasks", "tasks.count", "an integer >= 0", tasks)
+            s = replace(s, tasks=replace(s.tasks, count=int(tasks)))
+        if pattern is not None:
+            if pattern not in PATTERNS:
+                raise ScenarioError("--pattern", "tasks.pattern", f"one of {', '.join(PATTERNS)}", pattern)
+            s = replace(s, tasks=replace(s.tasks, pattern=pattern))
+        s = _apply_allocation(s)
         if seed is not None:
             s = replace(s, seed=int(seed))
         if robots is not None:
@@ -211,6 +262,12 @@ def _points(v: Any) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+def _list(v: Any) -> list:
+    if not isinstance(v, list):
+        raise ValueError("a list")
+    return v
+
+
 SCHEMA: dict[str, dict[str, Check]] = {
     "scenario": {"name": _str(), "description": _str(), "seed": _int(0)},
     "robots": {
@@ -228,8 +285,19 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "shadowing_sigma_db": _float(0, 30, "dB"), "ci_loss_per_extra_tx": _float(0, 1),
         "loss_prob": _float(0, 1),
     },
+    "tasks": {
+        "count": _int(0, 100_000), "pattern": _str(PATTERNS), "area_m": _point,
+        "interval_ms": _int(1), "per_interval": _int(1), "spike": _int(1),
+        "positions_m": _points, "arrivals_s": lambda v: tuple(_float(0, unit="seconds")(x) for x in _list(v)),
+        "file": _str(),
+    },
+    "allocation": {
+        "strategy": _str(STRATEGIES), "bids": _int(1, 5), "layout": _str(LAYOUT_NAMES),
+        "rule": _str(("algorithm2", "all_wins")), "initiator_bids": _int(1, 5),
+        "speed_mps": _float(0, unit="m/s", strict=True), "max_rounds": _int(1, 100_000),
+    },
     "chaos": {
-        "app": _str(("max",)), "slot_us": _int(500, 1_000_000), "period_ms": _int(1),
+        "app": _str(("max", "alloc")), "slot_us": _int(500, 1_000_000), "period_ms": _int(1),
         "rounds": _int(1, 100_000), "max_slots": _int(2, 65535), "n_tx_complete": _int(1, 255),
         "timeout_min_slots": _int(1, 1000), "timeout_max_slots": _int(1, 1000), "initiator": _int(0),
     },
@@ -253,6 +321,15 @@ def _section(source: str, data: dict, name: str) -> dict:
     return out
 
 
+def _apply_allocation(s: Scenario) -> Scenario:
+    """An allocation strategy runs as the Chaos application ``alloc`` for up to max_rounds."""
+    if s.allocation.strategy == "none":
+        if s.chaos.app == "alloc":
+            raise ScenarioError(s.source, "chaos.app", "'max' unless allocation.strategy is set", "alloc")
+        return s
+    return replace(s, chaos=replace(s.chaos, app="alloc", rounds=s.allocation.max_rounds))
+
+
 def _check_cross(s: Scenario) -> None:
     src, r, c, radio = s.source, s.robots, s.chaos, s.radio
     if r.layout == "explicit":
@@ -271,6 +348,20 @@ def _check_cross(s: Scenario) -> None:
                             c.timeout_max_slots)
     if c.initiator >= r.count:
         raise ScenarioError(src, "chaos.initiator", f"a robot id below robots.count ({r.count})", c.initiator)
+    if s.allocation.strategy != "none":
+        from .alloc import LAYOUTS
+
+        layout = LAYOUTS[s.allocation.layout]
+        if r.count > layout.max_robots:
+            raise ScenarioError(src, "allocation.layout", f"a layout whose flags hold {r.count} robots", layout.name)
+        if s.tasks.count == 0 and s.tasks.pattern != "explicit":
+            raise ScenarioError(src, "tasks.count", "at least one task when allocation.strategy is set", 0)
+        if s.tasks.pattern == "explicit" and not (s.tasks.positions_m or s.tasks.file):
+            raise ScenarioError(src, "tasks.positions_m", "positions (or tasks.file) when pattern = 'explicit'",
+                                has_got=False)
+        if s.tasks.arrivals_s and len(s.tasks.arrivals_s) != len(s.tasks.positions_m):
+            raise ScenarioError(src, "tasks.arrivals_s", f"{len(s.tasks.positions_m)} arrival times (one per position)",
+                                len(s.tasks.arrivals_s))
     period_slots = c.period_us // c.slot_us
     if c.max_slots > period_slots:
         raise ScenarioError(src, "chaos.max_slots", f"at most the {period_slots} slots of one period", c.max_slots)
@@ -291,7 +382,10 @@ def parse(text: str, source: str = "<string>") -> Scenario:
         robots=Robots(**_section(source, data, "robots")),
         radio=RadioModel(**_section(source, data, "radio")),
         chaos=ChaosConfig(**_section(source, data, "chaos")),
+        tasks=TasksConfig(**_section(source, data, "tasks")),
+        allocation=AllocConfig(**_section(source, data, "allocation")),
     )
+    s = _apply_allocation(s)
     if "count" not in data.get("robots", {}) and s.robots.layout == "explicit":
         s = replace(s, robots=replace(s.robots, count=len(s.robots.positions_m)))
     _check_cross(s)

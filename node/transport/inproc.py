@@ -22,11 +22,11 @@ class Deadlock(RuntimeError):
 
 
 def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | None = None,
-        on_progress: Callable[[int], None] | None = None) -> list[Robot]:
+        on_progress: Callable[[int], None] | None = None, bid_override=None) -> list[Robot]:
     """Run all robots to the end. ``crash`` maps robot -> tick at which it dies (fault injection)."""
     positions = scenario.positions()
     neighbours = scenario.interference_neighbours()
-    robots = [Robot(scenario, k, positions, neighbours) for k in range(scenario.n)]
+    robots = [Robot(scenario, k, positions, neighbours, bid_override) for k in range(scenario.n)]
     listeners: list[list[Robot]] = [[] for _ in robots]
     for r in robots:
         for j in r.neighbours:

@@ -1,0 +1,230 @@
+"""Task allocation as Chaos applications: the robot side of DBTA_i, IBTA and AATA.
+
+Each Chaos round (one per period) is one allocation round. At the round's start a robot
+computes its bids for the tasks it knows of (arrived, not yet allocated in its view) from its
+marginal completion time: when its queue frees up plus the travel from the end of its queue,
+at ``speed_mps`` (1 m/s, the paper's assumption); utility = 65535 - seconds, so higher is
+better. During the round the packet is the DBTA table (:mod:`node.alloc`) and bidding happens
+inside the merge, once per round, on the first packet the robot hears (the initiator bids at the
+start). When the robot's radio goes off for the round it allocates from the table it holds
+(Algorithm 2, or the example's all-wins rule) and appends its own wins to its queue.
+
+AATA shares every robot's bids for every task of an *epoch* (the tasks unallocated when the
+epoch starts) all-to-all: one page of tasks per Chaos round, as many as fit one frame for all
+robots, then every robot runs the same centralized min-completion-time greedy on the matrix it
+collected. A robot whose view of the matrix or table is incomplete (lost frames) allocates on
+what it has: the resulting conflicts are measured by the summary, not hidden.
+
+The executor moves the robot through its queue in virtual time: a task starts when the robot is
+free (or when it was allocated, if later) and takes the travel time from the previous position.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+from . import alloc
+from .alloc import Entry, Table
+from .scenario import Scenario
+from .tasks import Task
+
+
+class Executor:
+    def __init__(self, pos: tuple[float, float], speed_mps: float):
+        self.start = pos
+        self.pos = pos
+        self.speed = speed_mps
+        self.free_at_us = 0
+        self.done: list[tuple[int, int, int]] = []  # (task, start_us, finish_us)
+
+    def travel_us(self, a: tuple[float, float], b: tuple[float, float]) -> int:
+        return int(round(math.hypot(b[0] - a[0], b[1] - a[1]) / self.speed * 1e6))
+
+    def completion_s(self, task: Task, now_us: int) -> float:
+        start = max(now_us, self.free_at_us)
+        return (start - now_us + self.travel_us(self.pos, (task.x_m, task.y_m))) / 1e6
+
+    def assign(self, task: Task, now_us: int) -> None:
+        start = max(now_us, self.free_at_us)
+        finish = start + self.travel_us(self.pos, (task.x_m, task.y_m))
+        self.done.append((task.id, start, finish))
+        self.free_at_us, self.pos = finish, (task.x_m, task.y_m)
+
+
+class _Allocating:
+    """What DBTA/IBTA and AATA robots share: task knowledge, view of allocations, executor."""
+
+    def __init__(self, node: int, scenario: Scenario, tasks: list[Task], pos: tuple[float, float], slot_us: int):
+        self.node, self.scenario, self.tasks = node, scenario, tasks
+        self.cfg = scenario.allocation
+        self.by_id = {t.id: t for t in tasks}
+        self.slot_us = slot_us
+        self.allocated: dict[int, int] = {}  # task -> winner, in this robot's view
+        self.exec = Executor(pos, self.cfg.speed_mps)
+        self.last_arrival_us = max((t.arrival_us for t in tasks), default=0)
+
+    def available(self, now_us: int) -> list[Task]:
+        return [t for t in self.tasks if t.arrival_us <= now_us and t.id not in self.allocated]
+
+    def prefs(self, now_us: int, tasks: list[Task] | None = None) -> list[tuple[int, int]]:
+        """(bid, task) for the tasks available now, best first (ties: lower task id)."""
+        ts = self.available(now_us) if tasks is None else tasks
+        bids = [(alloc.utility(self.exec.completion_s(t, now_us)), t.id) for t in ts]
+        return sorted(bids, key=lambda b: (-b[0], b[1]))
+
+    def finished(self, now_us: int) -> bool:
+        return now_us >= self.last_arrival_us and not self.available(now_us) and not self.pending()
+
+    def pending(self) -> bool:
+        return False
+
+    def apply(self, allocation: dict[int, int], now_us: int) -> None:
+        for task, winner in sorted(allocation.items()):
+            if task in self.allocated:
+                continue
+            self.allocated[task] = winner
+            if winner == self.node:
+                self.exec.assign(self.by_id[task], now_us)
+
+    def summary(self) -> dict:
+        return {"queue": [[t, s, f] for t, s, f in self.exec.done], "view": {str(k): v for k, v in self.allocated.items()}}
+
+
+class DbtaApp(_Allocating):
+    """DBTA_i (and IBTA: one independent bid, each task to its max bidder)."""
+
+    app_id = 2
+
+    def __init__(self, node: int, scenario: Scenario, tasks: list[Task], pos, slot_us: int, initiator: bool,
+                 bid_override: dict[int, dict[int, int]] | None = None):
+        super().__init__(node, scenario, tasks, pos, slot_us)
+        self.layout = alloc.LAYOUTS[self.cfg.layout]
+        self.flags_len = self.layout.flags_bytes
+        self.capacity = self.layout.entries_per_frame
+        self.i = self.cfg.i
+        self.dynamic = self.cfg.kind != "ibta"
+        self.rule = "all_wins" if self.cfg.kind == "ibta" else self.cfg.rule
+        self.initiator = initiator
+        self.bid_override = bid_override  # tests: a fixed bid matrix robot -> task -> bid
+        self._prefs: list[tuple[int, int]] = []
+        self._placed = 0
+        self._bid_done = False
+
+    def _my_prefs(self, now_us: int) -> list[tuple[int, int]]:
+        if self.bid_override is not None:
+            row = self.bid_override.get(self.node, {})
+            avail = {t.id for t in self.available(now_us)}
+            return sorted(((b, t) for t, b in row.items() if t in avail and b > 0), key=lambda x: (-x[0], x[1]))
+        return self.prefs(now_us)
+
+    def wants_round(self, r: int, now_us: int) -> bool:
+        return bool(self.available(now_us))
+
+    def initial(self, r: int, now_us: int) -> Table:
+        self._prefs = self._my_prefs(now_us)
+        self._placed, self._bid_done = 0, False
+        if self.initiator:
+            self._bid_done = True
+            table, self._placed = alloc.place_bids((), self.node, self._prefs, min(self.cfg.initiator_bids, self.i),
+                                                   self.capacity, self.dynamic)
+            return table
+        return ()
+
+    def merge(self, local: Table, received: Table) -> Table:
+        table = alloc.merge(local, received, self.capacity)
+        if not self._bid_done:
+            self._bid_done = True
+            table, self._placed = alloc.place_bids(table, self.node, self._prefs, self.i, self.capacity, self.dynamic)
+        return table
+
+    def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
+        allocation = alloc.allocate(table, self.rule, self.i)
+        self.apply(allocation, now_us)
+        return {"value": [list(e) for e in table], "allocation": {str(t): w for t, w in sorted(allocation.items())},
+                "placed": self._placed}
+
+    def encode(self, table: Table) -> bytes:
+        return self.layout.encode(table)
+
+    def decode(self, data: bytes) -> Table:
+        table = self.layout.decode(data)
+        if len(table) > self.capacity:
+            raise ValueError("more entries than the layout holds")
+        return table
+
+
+class AataApp(_Allocating):
+    """AATA: all-to-all bid matrix, one page of tasks per Chaos round, then centralized greedy."""
+
+    app_id = 3
+
+    def __init__(self, node: int, scenario: Scenario, tasks: list[Task], pos, slot_us: int, initiator: bool):
+        super().__init__(node, scenario, tasks, pos, slot_us)
+        n = scenario.n
+        self.n = n
+        self.flags_len = (n + 7) // 8
+        payload = 127 - 8 - self.flags_len - 1
+        self.per_page = max(1, payload // (2 * n))
+        self.epoch: list[int] = []  # task ids of the running epoch
+        self.page = 0
+        self.matrix: dict[int, dict[int, int]] = {}
+        self._my_bids: dict[int, int] = {}
+
+    def pending(self) -> bool:
+        return bool(self.epoch)
+
+    def _page_tasks(self) -> list[int]:
+        return self.epoch[self.page * self.per_page:(self.page + 1) * self.per_page]
+
+    def wants_round(self, r: int, now_us: int) -> bool:
+        if not self.epoch:
+            ts = self.available(now_us)
+            if not ts:
+                return False
+            self.epoch, self.page, self.matrix = [t.id for t in ts], 0, {}
+            self._my_bids = {t: b for b, t in self.prefs(now_us, ts)}
+        return True
+
+    def initial(self, r: int, now_us: int) -> tuple:
+        row = [0] * (self.n * self.per_page)
+        for k, t in enumerate(self._page_tasks()):
+            row[self.node * self.per_page + k] = self._my_bids.get(t, 0)
+        return tuple(row)
+
+    def merge(self, local: tuple, received: tuple) -> tuple:
+        return tuple(a if a >= b else b for a, b in zip(local, received))
+
+    def finish(self, r: int, value: tuple, complete: bool, now_us: int) -> dict:
+        page = self._page_tasks()
+        for robot in range(self.n):
+            for k, t in enumerate(page):
+                b = value[robot * self.per_page + k]
+                if b > 0:
+                    self.matrix.setdefault(robot, {})[t] = b
+        self.page += 1
+        out: dict[str, Any] = {"value": None, "page": self.page - 1, "pages": -(-len(self.epoch) // self.per_page)}
+        if self.page * self.per_page >= len(self.epoch):
+            pos = {t.id: (t.x_m, t.y_m) for t in self.tasks}
+            allocation = alloc.centralized(self.matrix, pos, self.cfg.speed_mps)
+            self.apply(allocation, now_us)
+            out["allocation"] = {str(t): w for t, w in sorted(allocation.items())}
+            self.epoch = []
+        return out
+
+    def encode(self, value: tuple) -> bytes:
+        return bytes([self.page & 0xFF]) + struct.pack(f">{len(value)}H", *value)
+
+    def decode(self, data: bytes) -> tuple:
+        k = self.n * self.per_page
+        if len(data) != 1 + 2 * k or data[0] != self.page & 0xFF:
+            raise ValueError("not this page")
+        return struct.unpack(f">{k}H", data[1:])
+
+
+def make(scenario: Scenario, node: int, pos, initiator: bool, bid_override=None):
+    tasks = scenario.task_list()
+    if scenario.allocation.kind == "aata":
+        return AataApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator)
+    return DbtaApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator, bid_override)

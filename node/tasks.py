@@ -1,0 +1,97 @@
+"""Tasks of a scenario: where they are and when they become known (the paper's patterns).
+
+Area 1000 m x 1000 m, positions uniform at random (seeded); the discovery interval is
+2000 ms (Mahato et al., section 4.3):
+- ``static``: every task known at time 0;
+- ``continuous``: about ``per_interval`` (4) new tasks at every interval (uniformly one fewer,
+  as many, or one more);
+- ``spiking``: repeating sets of 5 intervals: 1 or 2 tasks after each of the first three,
+  ``spike`` (8) after each of the next two;
+- ``explicit``: positions (and arrival times) given inline or in a JSON file, so that a
+  published layout can be rerun or another allocator compared on identical inputs.
+Batch k arrives at k x interval, k = 0, 1, ...
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+from . import rng
+
+PATTERNS = ("static", "continuous", "spiking", "explicit")
+
+
+class Task(NamedTuple):
+    id: int
+    x_m: float
+    y_m: float
+    arrival_us: int
+
+
+@dataclass(frozen=True)
+class TasksConfig:
+    count: int = 0
+    pattern: str = "static"
+    area_m: tuple[float, float] = (1000.0, 1000.0)
+    interval_ms: int = 2000
+    per_interval: int = 4
+    spike: int = 8
+    positions_m: tuple[tuple[float, float], ...] = ()
+    arrivals_s: tuple[float, ...] = ()
+    file: str = ""
+
+
+def batch_sizes(cfg: TasksConfig, seed: int) -> list[int]:
+    sizes, left, k = [], cfg.count, 0
+    while left > 0:
+        if cfg.pattern == "static":
+            n = left
+        elif cfg.pattern == "continuous":
+            n = max(1, cfg.per_interval - 1 + int(rng.uniform(seed, "continuous", k) * 3))
+        else:  # spiking
+            n = (1 + int(rng.uniform(seed, "spiking", k) * 2)) if k % 5 < 3 else cfg.spike
+        n = min(n, left)
+        sizes.append(n)
+        left -= n
+        k += 1
+    return sizes
+
+
+def load_explicit(cfg: TasksConfig, base: Path | None) -> tuple[list[tuple[float, float]], list[float]]:
+    """Positions and arrival times from the scenario or from ``file`` (JSON: a list of
+    [x, y] or [x, y, arrival_s], or {"tasks": [...]})."""
+    if not cfg.file:
+        return list(cfg.positions_m), list(cfg.arrivals_s)
+    path = Path(cfg.file)
+    if base is not None and not path.is_absolute():
+        path = base / path
+    data = json.loads(path.read_text())
+    if isinstance(data, dict):
+        data = data.get("tasks", [])
+    pos, arr = [], []
+    for item in data:
+        if isinstance(item, dict):
+            pos.append((float(item["x_m"]), float(item["y_m"])))
+            arr.append(float(item.get("arrival_s", 0.0)))
+        else:
+            pos.append((float(item[0]), float(item[1])))
+            arr.append(float(item[2]) if len(item) > 2 else 0.0)
+    return pos, arr
+
+
+def generate(cfg: TasksConfig, seed: int, base: Path | None = None) -> list[Task]:
+    if cfg.pattern == "explicit":
+        pos, arr = load_explicit(cfg, base)
+        arr = arr or [0.0] * len(pos)
+        return [Task(i, x, y, int(round(a * 1e6))) for i, ((x, y), a) in enumerate(zip(pos, arr))]
+    w, h = cfg.area_m
+    tasks, tid = [], 0
+    for k, n in enumerate(batch_sizes(cfg, seed)):
+        for _ in range(n):
+            tasks.append(Task(tid, rng.uniform(seed, "task", tid, 0) * w, rng.uniform(seed, "task", tid, 1) * h,
+                              k * cfg.interval_ms * 1000))
+            tid += 1
+    return tasks
