@@ -42,7 +42,9 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
             "start_tick": cfg.round_start_tick(r),
             "completion_slots": {str(k): per[k]["complete_slot"] for k in per},
             "nodes_complete": len(completed),
-            "last_completion_slot": max((v["complete_slot"] for v in completed.values()), default=None),
+            # the round's latency: when the last robot completed (null unless every robot did)
+            "last_completion_slot": (max(v["complete_slot"] for v in completed.values())
+                                     if completed and len(completed) == scenario.n else None),
             "slots_active": max((v["off_slot"] for v in per.values()), default=0),
             "radio_on_s": {str(k): per[k].get("radio_on_us", 0) / 1e6 for k in per},
             "energy_mj": round(sum(energy_mj(v.get("radio_on_us", 0), v.get("tx_us", 0)) for v in per.values()), 3),

@@ -169,7 +169,8 @@ class Chaos:
         if st.tx_next or timed_out:
             counted = st.tx_next and st.complete
             st.tx_next = False
-            st.timeout_at = tick + self.rng.randint(self.cfg.timeout_min_slots, self.cfg.timeout_max_slots)
+            # retransmit after 3..7 silent listening slots following this transmission
+            st.timeout_at = tick + 1 + self.rng.randint(self.cfg.timeout_min_slots, self.cfg.timeout_max_slots)
             if counted:
                 st.n_tx_complete += 1
                 st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete

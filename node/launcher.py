@@ -28,7 +28,7 @@ from analysis import summary as summary_mod
 
 from .recorder import McapRecorder
 from .scenario import Scenario
-from .wire import decode_json
+from .wire import Malformed, decode_json
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +69,23 @@ class RunOptions:
     start_timeout_s: float = 120.0
     finish_timeout_s: float = 600.0
     on_progress: Callable[[Progress], None] | None = None
+
+
+def _json_or_none(payload: bytes) -> dict | None:
+    try:
+        return decode_json(payload)
+    except Malformed:
+        log.warning("ignored a malformed message on the bus")
+        return None
+
+
+def _take_result(payload: bytes, results: dict[int, dict], n: int) -> None:
+    r = _json_or_none(payload)
+    node = r.get("node") if r else None
+    if type(node) is int and 0 <= node < n and isinstance(r.get("rounds"), list):
+        results[node] = r
+    elif r is not None:
+        log.warning("ignored a result without a valid node and rounds")
 
 
 def free_port() -> int:
@@ -229,17 +246,18 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     kind = None
                 now = time.monotonic()
                 if kind == "event":
-                    ev = decode_json(payload)
-                    _note_event(ev, prog, round_walls, now)
-                    if ev.get("kind") == "round_start":
-                        prog.phase = "running"
+                    ev = _json_or_none(payload)
+                    if ev is not None:
+                        _note_event(ev, prog, round_walls, now)
                         victim = ev.get("node")
-                        if opts.kill.get(victim) == ev.get("round") and procs[victim].poll() is None:
-                            procs[victim].send_signal(signal.SIGKILL)
-                            prog.dead.add(victim)
+                        if ev.get("kind") == "round_start":
+                            prog.phase = "running"
+                            if victim in procs and opts.kill.get(victim) == ev.get("round") \
+                                    and procs[victim].poll() is None:
+                                procs[victim].send_signal(signal.SIGKILL)
+                                prog.dead.add(victim)
                 elif kind == "result":
-                    r = decode_json(payload)
-                    results[int(r["node"])] = r
+                    _take_result(payload, results, scenario.n)
                 elif kind == "alive" and payload:
                     prog.started += 1
                 if opts.on_progress and now - last_ui > 0.1:
@@ -257,8 +275,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 except queue.Empty:
                     break
                 if kind == "result":
-                    r = decode_json(payload)
-                    results[int(r["node"])] = r
+                    _take_result(payload, results, scenario.n)
         finally:
             for p in list(procs.values()) + ([recorder] if recorder else []):
                 if p.poll() is None:

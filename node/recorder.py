@@ -82,7 +82,9 @@ class McapRecorder:
                 tick = obj.get("tick", obj.get("end_tick", 0))
         except Malformed:
             tick = 0
-        return max(0, int(tick)) * self.tick_ns if isinstance(tick, int) else 0
+        if not isinstance(tick, int) or isinstance(tick, bool):
+            return 0
+        return min(max(0, tick) * self.tick_ns, (1 << 63) - 1)
 
     def write(self, topic: str, node: int, data: bytes, publish_time_ns: int) -> None:
         if topic not in TOPICS:

@@ -46,6 +46,7 @@ class Robot:
         self._events: list[dict] = []
         self._rx_sent = 0
         self.result_sent = False
+        self.progressed = False
 
     # --- input ------------------------------------------------------------------------------
     def receive_air(self, sender: int, data: bytes) -> None:
@@ -65,7 +66,7 @@ class Robot:
         if j not in self.shim.live:
             return
         covered = self.shim.cover[j]
-        if covered < HORIZON_END:
+        if covered < self.shim.end_tick:
             self.lost[j] = covered
             self._events.append({"node": self.id, "tick": covered, "kind": "neighbour_lost",
                                  "round": None, "neighbour": j})
@@ -86,7 +87,7 @@ class Robot:
     # --- output -----------------------------------------------------------------------------
     def advance(self) -> list[tuple[str, bytes]]:
         shim = self.shim
-        shim.step()
+        self.progressed = shim.step()
         out = [("air", encode_air(r)) for r in shim.drain()]
         ended = bool(self.protocol.events)
         events = self._events + self.protocol.events

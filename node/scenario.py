@@ -363,8 +363,8 @@ def _check_cross(s: Scenario) -> None:
             raise ScenarioError(src, "tasks.arrivals_s", f"{len(s.tasks.positions_m)} arrival times (one per position)",
                                 len(s.tasks.arrivals_s))
     period_slots = c.period_us // c.slot_us
-    if c.max_slots > period_slots:
-        raise ScenarioError(src, "chaos.max_slots", f"at most the {period_slots} slots of one period", c.max_slots)
+    if c.max_slots >= period_slots:
+        raise ScenarioError(src, "chaos.max_slots", f"fewer than the {period_slots} slots of one period", c.max_slots)
 
 
 def parse(text: str, source: str = "<string>") -> Scenario:

@@ -81,6 +81,8 @@ class RadioShim:
         c = self.cover.get(j)
         if c is None:
             return f"node {j} is not in the interference range of node {self.node}"
+        if j not in self.live:
+            return None  # in flight when its crash was noticed: this node's view stops at the crash
         if rec.tick != c:
             return f"record of node {j} starts at tick {rec.tick}, expected {c}"
         self.cover[j] = rec.horizon

@@ -84,6 +84,8 @@ def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
         raise Malformed("frame on a non-TX record")
     if not (_num(x) and _num(y) and _num(p)):
         raise Malformed("position and power must be numbers")
+    if abs(x) > 1e7 or abs(y) > 1e7 or not -100.0 <= p <= 100.0:
+        raise Malformed("position beyond 10,000 km or power outside -100..100 dBm")
     return AirRecord(node, tick, horizon, action, frame, float(x), float(y), float(p))
 
 

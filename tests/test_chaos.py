@@ -159,23 +159,23 @@ def test_timeout_retransmits_3_to_7_slots_after_own_tx_when_nothing_is_heard(rng
     c = make(0, rng_seed=rng_seed)
     txs = run_slots(c, 0, 60)
     assert txs[0] == 0
-    gaps = [b - a for a, b in zip(txs, txs[1:])]
-    assert len(gaps) >= 8
-    assert all(CFG.timeout_min_slots <= g <= CFG.timeout_max_slots for g in gaps), gaps
+    silent = [b - a - 1 for a, b in zip(txs, txs[1:])]  # listening slots between two transmissions
+    assert len(silent) >= 8
+    assert all(CFG.timeout_min_slots <= g <= CFG.timeout_max_slots for g in silent), silent
 
 
 def test_timeout_draws_cover_the_whole_3_to_7_range():
     gaps = set()
     for rng_seed in range(40):
         txs = run_slots(make(0, rng_seed=rng_seed), 0, 60)
-        gaps |= {b - a for a, b in zip(txs, txs[1:])}
+        gaps |= {b - a - 1 for a, b in zip(txs, txs[1:])}
     assert gaps == {3, 4, 5, 6, 7}
 
 
 def test_timeout_follows_the_configured_window():
     cfg = ChaosConfig(timeout_min_slots=10, timeout_max_slots=12)
     txs = run_slots(make(0, cfg=cfg), 0, 100)
-    gaps = {b - a for a, b in zip(txs, txs[1:])}
+    gaps = {b - a - 1 for a, b in zip(txs, txs[1:])}
     assert gaps and gaps <= {10, 11, 12}
 
 
@@ -189,7 +189,7 @@ def test_a_good_reception_cancels_the_timeout():
     c = make(1)
     c.on_tick(0)
     c.on_reception(0, rx(frame(0b0001, value(0)), sender=0))
-    assert c.on_tick(1).kind == TX  # arms the timer for tick 4..8
+    assert c.on_tick(1).kind == TX  # arms the timer for tick 5..9
     flags, val = c.st.flags, c.st.value
     c.on_tick(2)
     c.on_reception(2, rx(frame(flags, val), sender=2))  # good, but nothing new

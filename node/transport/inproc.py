@@ -52,7 +52,7 @@ def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | No
                         other.receive_air(k, data)
                 if sink is not None:
                     sink(topic, k, data)
-            progressed = progressed or bool(out)
+            progressed = progressed or bool(out) or r.progressed
         if on_progress is not None:
             on_progress(min(robots[k].shim.tick for k in alive) if alive else 0)
         if not progressed:

@@ -82,7 +82,9 @@ def _robot_of(key: str) -> int | None:
 
 
 def _wait_start(inbox: "_Inbox", expected: set[str], timeout_s: float, on_item) -> None:
-    """Wait for every expected liveliness token; records that arrive meanwhile are kept."""
+    """Wait until every expected liveliness token has been seen; records that arrive meanwhile
+    are kept, and a participant that already left (a fast robot that finished, one that crashed)
+    is passed on as a disappearance rather than blocking the start."""
     present: set[str] = set()
     deadline = time.monotonic() + timeout_s
     while not expected <= present:
@@ -90,8 +92,6 @@ def _wait_start(inbox: "_Inbox", expected: set[str], timeout_s: float, on_item) 
             item = inbox.items.popleft()
             if item[0] == ALIVE:
                 present.add(item[1])
-            elif item[0] == GONE:
-                present.discard(item[1])
             else:
                 on_item(item)
         if expected <= present:
@@ -239,7 +239,8 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                 f"{prefix}/*/*", lambda s: q.put((MSG, str(s.key_expr), (s.payload.to_bytes(), time.time_ns()))))
             live = session.liveliness().declare_subscriber(
                 f"{prefix}/alive/robot/*",
-                lambda s: q.put((GONE, str(s.key_expr), None)) if s.kind == zenoh.SampleKind.DELETE else None)
+                lambda s: q.put((GONE, str(s.key_expr), None)) if s.kind == zenoh.SampleKind.DELETE else None,
+                history=True)
             token = session.liveliness().declare_token(_alive_key(prefix, "recorder"))
             plen = len(prefix) + 1
             gc.collect()
@@ -258,14 +259,23 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                     rec.write(topic, int(k), data, wall)
                     if topic == "result":
                         pending.discard(int(k))
-                        session.put(f"{prefix}/ack/{k}", b"1")
+                        session.put(f"{prefix}/ack/{k}", b"1", congestion_control=zenoh.CongestionControl.BLOCK)
                 elif kind == GONE:
                     k = _robot_of(key)
                     if k is not None:
                         pending.discard(k)
             gc.enable()
-            token.undeclare()
             sub.undeclare()
+            while True:  # what arrived before the subscriber closed is kept
+                try:
+                    kind, key, payload = q.get_nowait()
+                except queue.Empty:
+                    break
+                if kind == MSG:
+                    topic, _, k = key[plen:].partition("/")
+                    if k.isdigit():
+                        rec.write(topic, int(k), *payload)
+            token.undeclare()
             live.undeclare()
     finally:
         rec.finish()
