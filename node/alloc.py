@@ -95,10 +95,13 @@ class Layout:
 LAYOUTS = {"2x103": Layout("2x103", 2, 103), "20x13": Layout("20x13", 20, 13)}
 
 
+def _rank(e: Entry) -> tuple[int, int, int]:
+    """A total order on entries of one task: higher bid, then lower robot id, then priority."""
+    return (e.bid, -e.winner, -e.priority)
+
+
 def _better(a: Entry, b: Entry) -> Entry:
-    if a.bid != b.bid:
-        return a if a.bid > b.bid else b
-    return a if a.winner <= b.winner else b
+    return a if _rank(a) >= _rank(b) else b
 
 
 def normalize(entries: Iterable[Entry], capacity: int) -> Table:
@@ -175,7 +178,8 @@ def centralized(bids: dict[int, dict[int, int]], task_pos: dict[int, tuple[float
 
     A robot's first task completes at the time its bid stands for; each further task at the
     previous completion plus the travel between the two tasks. Repeatedly assign the pair with
-    the earliest completion (ties: lower task id, then lower robot id)."""
+    the earliest completion (ties: lower task id, then lower robot id). The result is in
+    assignment order, which is each robot's route."""
     tasks = sorted({t for row in bids.values() for t, b in row.items() if b > 0})
     last: dict[int, tuple[int, float]] = {}  # robot -> (last task, its completion)
     out: dict[int, int] = {}

@@ -81,7 +81,9 @@ class _Allocating:
         return False
 
     def apply(self, allocation: dict[int, int], now_us: int) -> None:
-        for task, winner in sorted(allocation.items()):
+        """Take a round's allocation into this robot's view; its own tasks join its queue in the
+        order the allocation made them (AATA's greedy builds routes in that order)."""
+        for task, winner in allocation.items():
             if task in self.allocated:
                 continue
             self.allocated[task] = winner

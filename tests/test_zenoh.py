@@ -110,3 +110,16 @@ def test_malformed_air_records_are_counted_and_dropped(tmp_path, scenario_file):
     events = [e for e in log.json_messages(tmp_path / "z" / "run.mcap", "event") if e["kind"] == "malformed"]
     assert events and {e["sender"] for e in events} == {target}
     assert {e["node"] for e in events} <= {target - 1, target + 1, target - 2, target + 2}
+
+
+@pytest.mark.parametrize("strategy", ["dbta", "aata"])
+def test_allocation_over_processes_equals_inproc(tmp_path, strategy):
+    sc = load("scenarios/paper-continuous.toml").with_overrides(strategy=strategy, tasks=14, robots=9, seed=4)
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh"))
+    i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
+    assert z["dead"] == [] and z["exit_codes"] == {str(k): 0 for k in range(sc.n)}
+    assert z["queues"] == i["queues"]
+    assert z["tasks_allocated"] == 14 and z["conflicts"] == 0 and z["unallocated"] == 0
+    for key in ("makespan_s", "convergence_s", "radio_on_s", "energy_mj", "per_round"):
+        assert z[key] == i[key], key
+    assert log.receptions(tmp_path / "z" / "run.mcap") == log.receptions(tmp_path / "i" / "run.mcap")

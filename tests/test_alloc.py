@@ -1,0 +1,260 @@
+"""Task allocation: the paper's worked example, Algorithm 1 and 2 properties, perfect-channel runs."""
+
+from __future__ import annotations
+
+import random
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from analysis import summary as summary_mod
+from node import alloc
+from node.alloc import Entry, LAYOUTS
+from node.chaos import HEADER_BYTES
+from node.radio import Rx
+from node.scenario import load, parse
+from node.transport import inproc
+from node.wire import TX, decode_air, decode_rx
+
+# --- the worked example (Mahato et al., section 3.4) -------------------------------------------
+# R1 - R2 - R3 on a line; R3 is closer to R2 than R1 is, so that in the slot where both R1 and
+# R3 transmit, R2 captures R3's frame (12 m against 20 m: 6.7 dB with path-loss exponent 3).
+EXAMPLE = """
+[scenario]
+name = "worked-example"
+seed = 3
+[robots]
+layout = "explicit"
+positions_m = [[0.0, 0.0], [20.0, 0.0], [32.0, 0.0]]
+[radio]
+range_m = 25.0
+interference_range_m = 35.0
+[chaos]
+slot_us = 4500
+initiator = 0
+[tasks]
+pattern = "explicit"
+positions_m = [[100.0, 0.0], [200.0, 0.0], [300.0, 0.0], [400.0, 0.0], [500.0, 0.0]]
+[allocation]
+strategy = "dbta"
+bids = 2
+layout = "20x13"
+initiator_bids = 2
+max_rounds = 4
+"""
+R1, R2, R3 = 0, 1, 2
+T1, T2, T3, T4, T5 = 0, 1, 2, 3, 4
+# bids chosen to play the example: R1's two best are T1 and T2; R2 beats R1 on T1 and adds T3
+# (its T2 bid is lower than R1's); R3 loses to the table on T1..T3, so it adds T4 and T5
+BIDS = {
+    R1: {T1: 500, T2: 400, T3: 100, T4: 90, T5: 80},
+    R2: {T1: 600, T2: 300, T3: 550, T4: 60, T5: 50},
+    R3: {T1: 200, T2: 150, T3: 100, T4: 450, T5: 420},
+}
+
+
+def run_example(rule: str = "algorithm2"):
+    sc = parse(EXAMPLE, "worked-example.toml")
+    sc = replace(sc, allocation=replace(sc.allocation, rule=rule))
+    layout = LAYOUTS["20x13"]
+    sent: dict[int, dict[int, tuple[int, tuple]]] = {}  # slot -> robot -> (flags, table)
+    heard: dict[int, dict[int, tuple]] = {}  # robot -> tick -> (kind, senders)
+
+    def sink(topic, node, data):
+        if topic == "air":
+            rec = decode_air(data)
+            if rec.action == TX and rec.tick < 40:
+                flags = int.from_bytes(rec.frame[HEADER_BYTES:HEADER_BYTES + 13], "little")
+                sent.setdefault(rec.tick, {})[node] = (flags, layout.decode(rec.frame[HEADER_BYTES + 13:]))
+        elif topic == "rx":
+            _, entries = decode_rx(data)
+            for t, k, s in entries:
+                heard.setdefault(node, {})[t] = (k, s)
+
+    robots = inproc.run(sc, sink, bid_override=BIDS)
+    return sc, robots, sent, heard
+
+
+def E(task, winner, prio, bid):
+    return Entry(task, winner, prio, bid)
+
+
+def test_worked_example_packets_slot_by_slot():
+    _, robots, sent, heard = run_example()
+    t_r1 = (E(T1, R1, 1, 500), E(T2, R1, 2, 400))
+    t_r2 = (E(T1, R2, 1, 600), E(T2, R1, 2, 400), E(T3, R2, 2, 550))
+    full = t_r2[:2] + (E(T3, R2, 2, 550), E(T4, R3, 1, 450), E(T5, R3, 2, 420))
+    # paper slot 1: R1 initiates with its two best bids; R2 hears it
+    assert sent[0] == {R1: (0b001, t_r1)}
+    assert heard[R2][0] == (Rx.RX, (R1,))
+    # paper slots 2-3: R2 overbids T1, adds T3 with priority 2, transmits; R1 and R3 hear it
+    assert sent[1] == {R2: (0b011, t_r2)}
+    assert heard[R1][1] == (Rx.RX, (R2,)) and heard[R3][1] == (Rx.RX, (R2,))
+    # paper slot 4: R1 (new information) and R3 (adds T4, T5) transmit; R2 captures R3's frame
+    assert set(sent[2]) == {R1, R3}
+    assert sent[2][R1] == (0b011, t_r2)
+    assert sent[2][R3] == (0b111, full)
+    assert heard[R2][2] == (Rx.RX, (R3,))
+    assert robots[R2].shim.stats[0].captures >= 1
+    # paper slot 5: R2 merges and retransmits; R1 and R3 hear it; R3 learns nothing new
+    assert sent[3] == {R2: (0b111, full)}
+    assert heard[R1][3] == (Rx.RX, (R2,)) and heard[R3][3] == (Rx.RX, (R2,))
+    # paper slot 6: R1 transmits what it learnt. (R3 transmits too: it completed in slot 2 and
+    # Chaos answers every reception of a complete node with its final flood; the frames are
+    # byte-identical, so they add up at R2.)
+    assert sent[4][R1] == (0b111, full)
+    assert all(v == (0b111, full) for v in sent[4].values())
+    # consensus: the three robots end the round with the same table
+    tables = {tuple(map(tuple, r.protocol.results[0]["value"])) for r in robots}
+    assert tables == {tuple(full)}
+
+
+def test_worked_example_allocation_algorithm2():
+    _, robots, _, _ = run_example("algorithm2")
+    first = robots[R1].protocol.results[0]["allocation"]
+    # priority 1 first (T1 to R2, T4 to R3), then priority 2 to robots with nothing yet (T2 to R1)
+    assert first == {str(T1): R2, str(T2): R1, str(T4): R3}
+    assert all(r.protocol.results[0]["allocation"] == first for r in robots)
+    # T3 and T5 were left over; later rounds allocate them, each exactly once
+    owners = {}
+    for r in robots:
+        for t, _s, _f in r.app.exec.done:
+            owners.setdefault(t, []).append(r.id)
+    assert sorted(owners) == [T1, T2, T3, T4, T5] and all(len(v) == 1 for v in owners.values())
+
+
+def test_worked_example_allocation_all_wins_rule():
+    _, robots, _, _ = run_example("all_wins")
+    first = robots[R1].protocol.results[0]["allocation"]
+    assert first == {str(T1): R2, str(T2): R1, str(T3): R2, str(T4): R3, str(T5): R3}
+    queues = {r.id: [t for t, _s, _f in r.app.exec.done] for r in robots}
+    assert queues == {R1: [T2], R2: [T1, T3], R3: [T4, T5]}
+
+
+# --- Algorithm 1 and the merge as properties ----------------------------------------------------
+
+ROBOTS = st.integers(0, 7)
+TASKS = st.integers(0, 30)
+entry = st.builds(Entry, TASKS, ROBOTS, st.integers(1, 5), st.integers(1, 2000))
+table_st = st.lists(entry, max_size=12).map(lambda es: alloc.normalize(es, 20))
+prefs_st = st.lists(st.tuples(st.integers(1, 2000), TASKS), max_size=15, unique_by=lambda p: p[1]).map(
+    lambda ps: sorted(ps, key=lambda p: (-p[0], p[1])))
+props = settings(derandomize=True, max_examples=300, deadline=None)
+
+
+@props
+@given(table=table_st, me=ROBOTS, prefs=prefs_st, budget=st.integers(1, 5), cap=st.sampled_from([2, 5, 20]),
+       dynamic=st.booleans())
+def test_algorithm1_places_only_bids_that_can_win_and_at_most_i(table, me, prefs, budget, cap, dynamic):
+    table = alloc.normalize(table, cap)
+    new, placed = alloc.place_bids(table, me, prefs, budget, cap, dynamic)
+    before = {e.task: e for e in table}
+    changed = [e for e in new if before.get(e.task) != e]
+    assert len(changed) == placed <= budget
+    assert len(new) <= cap
+    my_bid = {t: b for b, t in prefs}
+    for e in changed:
+        assert e.winner == me and e.bid == my_bid[e.task]
+        old = before.get(e.task)
+        assert old is None or e.bid > old.bid  # never a bid that cannot win
+    assert sorted(e.priority for e in changed) == list(range(1, placed + 1))
+    # entries it did not touch are exactly the old ones
+    assert {e.task: e for e in new if e not in changed} == {t: e for t, e in before.items()
+                                                            if t not in {c.task for c in changed}}
+
+
+@props
+@given(parts=st.lists(table_st, min_size=1, max_size=6), seed=st.integers(0, 1000), cap=st.sampled_from([2, 5, 20]))
+def test_merge_is_order_independent(parts, seed, cap):
+    # what makes every complete robot's final packet identical: the merge is a join
+    def fold(ts):
+        acc = ()
+        for t in ts:
+            acc = alloc.merge(acc, t, cap)
+        return acc
+    shuffled = list(parts)
+    random.Random(seed).shuffle(shuffled)
+    a, b = fold(parts), fold(shuffled)
+    assert a == b
+    assert alloc.merge(a, a, cap) == a
+
+
+@props
+@given(table=table_st, i=st.integers(1, 5))
+def test_algorithm2_gives_each_robot_at_most_one_task_per_round(table, i):
+    out = alloc.allocate(table, "algorithm2", i)
+    assert len(set(out.values())) == len(out)
+    assert set(out) <= {e.task for e in table}
+    # every priority-1 entry of a robot that has only one is honoured
+    for e in table:
+        if e.priority == 1 and sum(1 for x in table if x.winner == e.winner and x.priority == 1) == 1:
+            assert out[e.task] == e.winner
+
+
+@pytest.mark.parametrize("layout", ["2x103", "20x13"])
+def test_layouts_fit_one_frame_and_round_trip(layout):
+    lay = LAYOUTS[layout]
+    table = tuple(Entry(t, (t * 7) % lay.max_robots, 1 + t % 5, 1000 + t) for t in range(lay.entries_per_frame))
+    data = lay.encode(table)
+    assert HEADER_BYTES + lay.flags_bytes + len(data) <= 127
+    assert lay.decode(data) == table
+    assert len(data) == 1 + 5 * lay.entries_per_frame  # 5-byte entries, as in the paper
+
+
+# --- perfect channel: everything allocated exactly once, for every strategy and pattern ----------
+
+def small(strategy: str, pattern: str, tasks: int = 18, seed: int = 2):
+    return load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=tasks, robots=9, seed=seed)
+
+
+def summarise(sc, robots):
+    return summary_mod.build(sc, {r.id: r.result() for r in robots}, transport="inproc", wall_s=0.0,
+                             run_id="t", dead=[])
+
+
+@pytest.mark.parametrize("pattern", ["static", "continuous", "spiking"])
+@pytest.mark.parametrize("strategy", ["dbta", "ibta", "aata", "dbta1", "dbta3", "dbta5"])
+def test_perfect_channel_allocates_every_task_exactly_once(strategy, pattern):
+    sc = small(strategy, pattern)
+    s = summarise(sc, inproc.run(sc))
+    assert s["tasks_total"] == 18
+    assert s["conflicts"] == 0 and s["unallocated"] == 0
+    assert s["tasks_allocated"] == s["tasks_completed"] == 18
+    queued = sorted(t for q in s["queues"].values() for t in q)
+    assert queued == list(range(18))
+    assert all(r["nodes_complete"] == 9 and r["agree"] for r in s["per_round"])
+    assert s["makespan_s"] > 0 and s["convergence_s"] > 0 and s["radio_on_s"] > 0
+    arrivals = {t.id: t.arrival_us for t in sc.task_list()}
+    for k, r in enumerate(inproc.run(sc)):
+        for t, start, finish in r.app.exec.done:
+            assert start >= arrivals[t] and finish > start  # executed after it was known, in order
+
+
+def test_aata_equals_the_centralized_allocation_of_the_bid_matrix():
+    sc = small("aata", "static", tasks=12)
+    robots = inproc.run(sc)
+    # the bid matrix, computed directly: every robot at its start, free at time 0
+    tasks = sc.task_list()
+    pos = sc.positions()
+    matrix = {}
+    for k in range(sc.n):
+        ex = robots[k].app.exec.__class__(pos[k], sc.allocation.speed_mps)
+        matrix[k] = {t.id: alloc.utility(ex.completion_s(t, 0)) for t in tasks}
+    expected = alloc.centralized(matrix, {t.id: (t.x_m, t.y_m) for t in tasks}, sc.allocation.speed_mps)
+    got = {t: r.id for r in robots for t, _s, _f in r.app.exec.done}
+    assert got == expected
+    pages = [x for x in robots[0].protocol.results if "page" in x]
+    assert len(pages) == -(-12 // robots[0].app.per_page)  # as many rounds as pages of bids
+
+
+def test_dbta_beats_nothing_silently_on_a_lossy_channel():
+    # with random frame loss, views can differ: whatever happens is counted, never hidden
+    sc = small("dbta", "static", tasks=18)
+    sc = replace(sc, radio=replace(sc.radio, loss_prob=0.3))
+    s = summarise(sc, inproc.run(sc))
+    queued = [t for q in s["queues"].values() for t in q]
+    assert s["tasks_allocated"] == len(set(queued))
+    assert s["conflicts"] == sum(1 for t in set(queued) if queued.count(t) > 1)
+    assert s["unallocated"] == 18 - len(set(queued))
