@@ -46,6 +46,7 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
             "last_completion_slot": (max(v["complete_slot"] for v in completed.values())
                                      if completed and len(completed) == scenario.n else None),
             "slots_active": max((v["off_slot"] for v in per.values()), default=0),
+            "ticks_active": max((v.get("off_tick", v["off_slot"]) for v in per.values()), default=0),
             "radio_on_s": {str(k): per[k].get("radio_on_us", 0) / 1e6 for k in per},
             "energy_mj": round(sum(energy_mj(v.get("radio_on_us", 0), v.get("tx_us", 0)) for v in per.values()), 3),
             "frames_sent": sum(v.get("frames_sent", 0) for v in per.values()),
@@ -78,7 +79,7 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
         "rounds": len(rounds),
         "ticks": end_tick,
         "tick_us": cfg.slot_us,
-        "active_ticks": sum(x["slots_active"] for x in rounds),
+        "active_ticks": sum(x["ticks_active"] for x in rounds),
         "virtual_s": end_tick * cfg.slot_us / 1e6,
         "wall_s": round(wall_s, 3),
         "hop_diameter": scenario.hop_diameter(),
@@ -111,7 +112,7 @@ def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: lis
     last_alloc_round = max((x["round"] for x in rounds if x.get("tasks_allocated")), default=None)
     if last_alloc_round is not None:
         row = next(x for x in rounds if x["round"] == last_alloc_round)
-        end_us = (row["start_tick"] + row["slots_active"]) * cfg.slot_us
+        end_us = (row["start_tick"] + row["ticks_active"]) * cfg.slot_us
         first_us = min((t.arrival_us for t in tasks), default=0)
         convergence_s = (end_us - first_us) / 1e6
     else:

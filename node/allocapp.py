@@ -104,8 +104,10 @@ class DbtaApp(_Allocating):
         super().__init__(node, scenario, tasks, pos, slot_us)
         self.layout = alloc.LAYOUTS[self.cfg.layout]
         self.flags_len = self.layout.flags_bytes
-        self.capacity = self.layout.entries_per_frame
         self.i = self.cfg.i
+        # a packet holds at least i entries: more frames per slot when one frame holds fewer
+        self.frames_per_slot = -(-self.i // self.layout.entries_per_frame)
+        self.capacity = self.layout.entries_per_frame * self.frames_per_slot
         self.dynamic = self.cfg.kind != "ibta"
         self.rule = "all_wins" if self.cfg.kind == "ibta" else self.cfg.rule
         self.initiator = initiator
@@ -147,13 +149,20 @@ class DbtaApp(_Allocating):
         return {"value": [list(e) for e in table], "allocation": {str(t): w for t, w in sorted(allocation.items())},
                 "placed": self._placed}
 
+    def join(self, a: Table, b: Table) -> Table:
+        return alloc.merge(a, b, self.capacity)
+
     def encode(self, table: Table) -> bytes:
         return self.layout.encode(table)
 
+    def encode_chunk(self, table: Table, chunk: int, frames: int) -> bytes:
+        e = self.layout.entries_per_frame
+        return self.layout.encode(table[chunk * e:(chunk + 1) * e])
+
     def decode(self, data: bytes) -> Table:
         table = self.layout.decode(data)
-        if len(table) > self.capacity:
-            raise ValueError("more entries than the layout holds")
+        if len(table) > self.layout.entries_per_frame:
+            raise ValueError("more entries than a frame of the layout holds")
         return table
 
 

@@ -14,6 +14,9 @@ Rules, from the original code (olafland/chaos ``chaos.c``; iot-chalmers/a2-synch
 - Completion: all flags set. From then on every good reception is answered by a transmission;
   after N_TX_COMPLETE (5) of those (timeouts do not count) the radio goes off for the round.
 - Hard cap: ``max_slots`` per round (127 under Cooja in a2-synchrotron); then radio off.
+- A packet larger than one frame (``frames_per_slot`` > 1) is sent as that many frames in
+  consecutive ticks of one slot; each frame carries the flags and one chunk and is merged as it
+  arrives; the decisions above are taken once per slot. That is the cost of a big aggregate.
 
 Frame (8-byte header, as the paper's Chaos implementation)::
 
@@ -31,7 +34,7 @@ from __future__ import annotations
 
 import random
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from .radio import Outcome, Rx
@@ -68,6 +71,11 @@ class RoundState:
     final_done: bool = False
     off_slot: int | None = None
     bad_frames: int = 0
+    tx_slot: bool = False  # transmitting during the current slot
+    frames: list = field(default_factory=list)  # this slot's frames, one per chunk
+    slot_flags: int = 0  # state when the slot began, to tell what the slot brought
+    slot_value: Any = None
+    rx_chunks: dict = field(default_factory=dict)  # chunk -> (flags, value) heard this slot
 
 
 class Chaos:
@@ -77,6 +85,10 @@ class Chaos:
         self.flags_len = getattr(app, "flags_len", None) or (n_nodes + 7) // 8
         if self.flags_len * 8 < n_nodes:
             raise ValueError(f"{self.flags_len} flag bytes cannot hold {n_nodes} nodes")
+        self.fps = getattr(app, "frames_per_slot", 1)  # frames a packet takes (one per tick)
+        self.join = getattr(app, "join", app.merge)  # the merge without side effects
+        if cfg.max_slots * self.fps >= cfg.period_us // cfg.slot_us:
+            raise ValueError(f"{cfg.max_slots} slots of {self.fps} frames do not fit a {cfg.period_ms} ms period")
         self.st: RoundState | None = None
         self.events: list[dict] = []
         self.results: list[dict] = []
@@ -95,16 +107,21 @@ class Chaos:
         self.events.append({"node": self.node, "tick": tick, "kind": kind, "round": st.round if st else None, **kw})
 
     # --- frames -------------------------------------------------------------------------------
-    def encode(self, st: RoundState, slot: int) -> bytes:
+    def encode(self, st: RoundState, slot: int, chunk: int = 0) -> bytes:
         hdr = _HDR.pack(FRAME_TYPE, self.app.app_id, st.round & 0xFFFF, slot & 0xFFFF, self.flags_len,
-                        1 if st.complete else 0)
-        return hdr + st.flags.to_bytes(self.flags_len, "little") + self.app.encode(st.value)
+                        (chunk << 4) | (1 if st.complete else 0))
+        body = self.app.encode_chunk(st.value, chunk, self.fps) if self.fps > 1 else self.app.encode(st.value)
+        return hdr + st.flags.to_bytes(self.flags_len, "little") + body
 
-    def decode(self, frame: bytes, round_no: int) -> tuple[int, Any] | None:
+    def decode(self, frame: bytes, round_no: int) -> tuple[int, Any, int] | None:
+        """(flags, value, chunk index) of a frame of this round, or None."""
         if len(frame) < HEADER_BYTES + self.flags_len:
             return None
-        typ, app, rnd, _slot, flen, _c = _HDR.unpack_from(frame)
+        typ, app, rnd, _slot, flen, bits = _HDR.unpack_from(frame)
         if typ != FRAME_TYPE or app != self.app.app_id or rnd != round_no & 0xFFFF or flen != self.flags_len:
+            return None
+        chunk = bits >> 4
+        if chunk >= self.fps:
             return None
         flags = int.from_bytes(frame[HEADER_BYTES:HEADER_BYTES + flen], "little")
         if flags & ~self.full:
@@ -113,7 +130,7 @@ class Chaos:
             value = self.app.decode(frame[HEADER_BYTES + flen:])
         except ValueError:
             return None
-        return flags, value
+        return flags, value, chunk
 
     # --- the state machine ----------------------------------------------------------------------
     def _start_round(self, r: int, tick: int) -> None:
@@ -131,11 +148,11 @@ class Chaos:
 
     def _finish(self, tick: int, why: str) -> None:
         st = self.st
-        st.off_slot = tick - st.start
+        st.off_slot = (tick - st.start) // self.fps
         result = {
             "round": st.round, "complete": st.complete, "complete_slot": st.complete_slot,
-            "off_slot": st.off_slot, "flags_set": bin(st.flags).count("1"), "value": st.value,
-            "bad_frames": st.bad_frames,
+            "off_slot": st.off_slot, "off_tick": tick - st.start, "flags_set": bin(st.flags).count("1"),
+            "value": st.value, "bad_frames": st.bad_frames,
         }
         finish = getattr(self.app, "finish", None)
         if finish is not None:
@@ -143,6 +160,25 @@ class Chaos:
         extra = {"allocated": len(result["allocation"])} if "allocation" in result else {}
         self._event(tick, "off", slot=st.off_slot, why=why, complete=st.complete, **extra)
         self.results.append(result)
+
+    def _conclude_slot(self, st: RoundState) -> None:
+        """What the receptions of the slot that just ended mean (Chaos decides per slot)."""
+        got = st.rx_chunks
+        if not got:
+            return
+        flags_differ = any(rf != st.slot_flags for rf, _ in got.values())
+        learned = st.flags != st.slot_flags or st.value != st.slot_value
+        behind = False
+        if len(got) == self.fps:  # the whole packet arrived: does the sender lack anything we hold?
+            union = None
+            for j in sorted(got):
+                union = got[j][1] if union is None else self.join(union, got[j][1])
+            behind = union != st.value
+        st.rx_chunks = {}
+        st.joined = True
+        st.timeout_at = None  # a good reception cancels the timeout
+        if st.complete or flags_differ or learned or behind:
+            st.tx_next = True
 
     def on_tick(self, tick: int) -> Action:
         r = self.round_of(tick)
@@ -154,27 +190,33 @@ class Chaos:
                 self._finish(tick, "period")
             self._start_round(r, start)
         st = self.st
-        slot = tick - start
-        if st.off_slot is None:
+        slot, chunk = divmod(tick - start, self.fps)
+        if chunk == 0 and st.off_slot is None:
+            self._conclude_slot(st)
             if st.final_done:
                 self._finish(tick, "final_flood")
             elif slot >= self.cfg.max_slots:
                 self._finish(tick, "max_slots")
+            else:
+                timed_out = st.timeout_at is not None and slot >= st.timeout_at
+                st.tx_slot = st.tx_next or timed_out
+                if st.tx_slot:
+                    counted = st.tx_next and st.complete
+                    st.tx_next = False
+                    # retransmit after 3..7 silent listening slots following this transmission
+                    st.timeout_at = slot + 1 + self.rng.randint(self.cfg.timeout_min_slots, self.cfg.timeout_max_slots)
+                    if counted:
+                        st.n_tx_complete += 1
+                        st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete
+                    st.frames = [self.encode(st, slot, j) for j in range(self.fps)]
+                st.slot_flags, st.slot_value = st.flags, st.value
         if st.off_slot is not None:
             done = getattr(self.app, "finished", None)
             if done is not None and done(tick * self.cfg.slot_us):
                 return Action(OFF, until=self.cfg.end_tick)
             return Action(OFF, until=self.cfg.round_start_tick(r + 1))
-        timed_out = st.timeout_at is not None and tick >= st.timeout_at
-        if st.tx_next or timed_out:
-            counted = st.tx_next and st.complete
-            st.tx_next = False
-            # retransmit after 3..7 silent listening slots following this transmission
-            st.timeout_at = tick + 1 + self.rng.randint(self.cfg.timeout_min_slots, self.cfg.timeout_max_slots)
-            if counted:
-                st.n_tx_complete += 1
-                st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete
-            return Action(TX, self.encode(st, slot))
+        if st.tx_slot:
+            return Action(TX, st.frames[chunk])
         return Action(LISTEN)
 
     def on_reception(self, tick: int, out: Outcome) -> None:
@@ -185,15 +227,10 @@ class Chaos:
         if got is None:
             st.bad_frames += 1
             return
-        rf, rv = got
-        flags = st.flags | rf
-        value = self.app.merge(st.value, rv)
-        new = rf != st.flags or value != rv or value != st.value
-        st.flags, st.value = flags, value
-        st.joined = True
-        st.timeout_at = None
-        if not st.complete and flags == self.full:
-            st.complete, st.complete_slot = True, tick - st.start
+        rf, rv, chunk = got
+        st.rx_chunks[chunk] = (rf, rv)
+        st.flags |= rf
+        st.value = self.app.merge(st.value, rv)
+        if not st.complete and st.flags == self.full:
+            st.complete, st.complete_slot = True, (tick - st.start) // self.fps
             self._event(tick, "complete", slot=st.complete_slot)
-        if st.complete or new:
-            st.tx_next = True

@@ -258,3 +258,21 @@ def test_dbta_beats_nothing_silently_on_a_lossy_channel():
     assert s["tasks_allocated"] == len(set(queued))
     assert s["conflicts"] == sum(1 for t in set(queued) if queued.count(t) > 1)
     assert s["unallocated"] == 18 - len(set(queued))
+
+
+@pytest.mark.parametrize("i, frames", [(2, 1), (3, 2), (4, 2), (5, 3)])
+def test_a_packet_larger_than_one_frame_takes_more_frames_and_more_time(i, frames):
+    # the 2-entry layout holds DBTA_2 in one frame; DBTA_3..5 need 2..3 frames per slot
+    base = load("scenarios/paper-static.toml").with_overrides(strategy=f"dbta{i}", tasks=12, robots=9, seed=2)
+    sc = replace(base, allocation=replace(base.allocation, layout="2x103"))
+    robots = inproc.run(sc)
+    assert robots[0].app.frames_per_slot == frames and robots[0].app.capacity == 2 * frames
+    s = summarise(sc, robots)
+    assert s["conflicts"] == 0 and s["unallocated"] == 0
+    first = s["per_round"][0]
+    # every slot of the round is `frames` ticks long
+    assert first["ticks_active"] == pytest.approx(first["slots_active"] * frames, abs=frames)
+    entries = max(len(r.protocol.results[0]["value"]) for r in robots)
+    assert entries <= 2 * frames
+    if frames > 1:
+        assert entries > 2  # the aggregate really spilled into a second frame

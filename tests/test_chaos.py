@@ -50,7 +50,9 @@ def value(node: int, round_no: int = 0) -> int:
 def decoded(c: Chaos, data: bytes, round_no: int = 0):
     got = c.decode(data, round_no)
     assert got is not None, "the node's own frame must decode"
-    return got
+    flags, value, chunk = got
+    assert chunk == 0  # one frame per slot for the max application
+    return flags, value
 
 
 def run_slots(c: Chaos, first: int, last: int, outcome: Outcome = SILENT) -> list[int]:
@@ -193,8 +195,9 @@ def test_a_good_reception_cancels_the_timeout():
     flags, val = c.st.flags, c.st.value
     c.on_tick(2)
     c.on_reception(2, rx(frame(flags, val), sender=2))  # good, but nothing new
-    assert c.st.timeout_at is None
+    # (Chaos concludes a slot's receptions when the next slot begins: the timer is gone then)
     assert run_slots(c, 3, 1 + CFG.timeout_max_slots + 2) == []
+    assert c.st.timeout_at is None
 
 
 def test_a_bad_frame_does_not_cancel_the_timeout():
