@@ -32,12 +32,15 @@ from .tasks import Task
 
 
 class Executor:
+    """A robot's route in virtual time: tasks in the order they were assigned, each starting when
+    the robot is free (or when it was assigned, if later) and taking the travel time."""
+
     def __init__(self, pos: tuple[float, float], speed_mps: float):
         self.start = pos
-        self.pos = pos
         self.speed = speed_mps
-        self.free_at_us = 0
+        self._plan: list[tuple[Task, int]] = []  # (task, assigned at)
         self.done: list[tuple[int, int, int]] = []  # (task, start_us, finish_us)
+        self.pos, self.free_at_us = pos, 0
 
     def travel_us(self, a: tuple[float, float], b: tuple[float, float]) -> int:
         return int(round(math.hypot(b[0] - a[0], b[1] - a[1]) / self.speed * 1e6))
@@ -46,11 +49,31 @@ class Executor:
         start = max(now_us, self.free_at_us)
         return (start - now_us + self.travel_us(self.pos, (task.x_m, task.y_m))) / 1e6
 
+    def _replan(self) -> None:
+        self.done, self.pos, self.free_at_us = [], self.start, 0
+        for task, at in self._plan:
+            start = max(at, self.free_at_us)
+            finish = start + self.travel_us(self.pos, (task.x_m, task.y_m))
+            self.done.append((task.id, start, finish))
+            self.pos, self.free_at_us = (task.x_m, task.y_m), finish
+
     def assign(self, task: Task, now_us: int) -> None:
-        start = max(now_us, self.free_at_us)
-        finish = start + self.travel_us(self.pos, (task.x_m, task.y_m))
-        self.done.append((task.id, start, finish))
-        self.free_at_us, self.pos = finish, (task.x_m, task.y_m)
+        self._plan.append((task, now_us))
+        self._replan()
+
+    def drop(self, task_id: int, now_us: int) -> bool:
+        """Give a task up if the robot has not set out for it yet; True if dropped."""
+        for k, (task, _at) in enumerate(self._plan):
+            if task.id == task_id:
+                if self.done[k][1] <= now_us:
+                    return False
+                del self._plan[k]
+                self._replan()
+                return True
+        return False
+
+    def holds(self, task_id: int) -> bool:
+        return any(t.id == task_id for t, _ in self._plan)
 
 
 class _Allocating:
@@ -62,10 +85,12 @@ class _Allocating:
         self.by_id = {t.id: t for t in tasks}
         self.slot_us = slot_us
         self.allocated: dict[int, int] = {}  # task -> winner, in this robot's view
+        self.won_with: dict[int, Entry] = {}  # task -> the entry it was allocated on
+        self.repairs: list[dict] = []  # what this robot did about differing views
         self.exec = Executor(pos, self.cfg.speed_mps)
         self.last_arrival_us = max((t.arrival_us for t in tasks), default=0)
 
-    def available(self, now_us: int) -> list[Task]:
+    def available(self, now_us: int) -> list[Task]:  # noqa: D102
         return [t for t in self.tasks if t.arrival_us <= now_us and t.id not in self.allocated]
 
     def prefs(self, now_us: int, tasks: list[Task] | None = None) -> list[tuple[int, int]]:
@@ -80,18 +105,30 @@ class _Allocating:
     def pending(self) -> bool:
         return False
 
-    def apply(self, allocation: dict[int, int], now_us: int) -> None:
+    def apply(self, allocation: dict[int, int], now_us: int, entries: dict[int, Entry] | None = None) -> None:
         """Take a round's allocation into this robot's view; its own tasks join its queue in the
-        order the allocation made them (AATA's greedy builds routes in that order)."""
+        order the allocation made them (AATA's greedy builds routes in that order).
+
+        A task this robot already holds but that the round gave to another robot (views had
+        differed, and the other bid won) is dropped if the robot has not set out for it yet;
+        otherwise it is kept, and the task is done twice (a conflict the summary counts)."""
         for task, winner in allocation.items():
-            if task in self.allocated:
+            old = self.allocated.get(task)
+            if old == winner:
                 continue
+            if old is not None and old == self.node and winner != self.node:
+                dropped = self.exec.drop(task, now_us)
+                self.repairs.append({"task": task, "to": winner, "at_us": now_us,
+                                     "what": "dropped" if dropped else "kept (already under way)"})
             self.allocated[task] = winner
-            if winner == self.node:
+            if entries and task in entries:
+                self.won_with[task] = entries[task]
+            if winner == self.node and not self.exec.holds(task):
                 self.exec.assign(self.by_id[task], now_us)
 
     def summary(self) -> dict:
-        return {"queue": [[t, s, f] for t, s, f in self.exec.done], "view": {str(k): v for k, v in self.allocated.items()}}
+        return {"queue": [[t, s, f] for t, s, f in self.exec.done],
+                "view": {str(k): v for k, v in self.allocated.items()}, "repairs": self.repairs}
 
 
 class DbtaApp(_Allocating):
@@ -115,6 +152,10 @@ class DbtaApp(_Allocating):
         self._prefs: list[tuple[int, int]] = []
         self._placed = 0
         self._bid_done = False
+        self.claims: list[Entry] = []  # my wins of a round I did not see complete
+        self.quiet_rounds = 0  # complete rounds with an empty table since the last arrival
+        self.idle_rounds = 0  # empty rounds, complete or not
+        self.stopped = False
 
     def _my_prefs(self, now_us: int) -> list[tuple[int, int]]:
         if self.bid_override is not None:
@@ -123,31 +164,67 @@ class DbtaApp(_Allocating):
             return sorted(((b, t) for t, b in row.items() if t in avail and b > 0), key=lambda x: (-x[0], x[1]))
         return self.prefs(now_us)
 
+    # Every robot takes part in every round (it relays even with nothing to bid) until, after the
+    # last task arrived, it has seen QUIET_ROUNDS complete rounds in a row with an empty table:
+    # then nobody had anything left to bid on, and everybody knows it. A robot that cannot
+    # complete rounds any more (its neighbours stopped, or the channel is that bad) gives up
+    # after IDLE_ROUNDS empty rounds in a row with nothing of its own to claim.
+    QUIET_ROUNDS = 2
+    IDLE_ROUNDS = 5
+
     def wants_round(self, r: int, now_us: int) -> bool:
-        return bool(self.available(now_us))
+        return not self.stopped
+
+    def finished(self, now_us: int) -> bool:
+        return self.stopped
+
+    def _bid(self, table: Table, budget: int) -> tuple[Table, int]:
+        """Re-claim my wins of an incomplete round (they may be nobody's in my view), then bid."""
+        claims = [c for c in self.claims if c.task not in self.allocated]
+        self.claims = []
+        if claims:
+            table = alloc.merge(table, tuple(claims), self.capacity)
+        table, placed = alloc.place_bids(table, self.node, self._prefs, budget, self.capacity, self.dynamic)
+        return table, placed
 
     def initial(self, r: int, now_us: int) -> Table:
         self._prefs = self._my_prefs(now_us)
         self._placed, self._bid_done = 0, False
         if self.initiator:
             self._bid_done = True
-            table, self._placed = alloc.place_bids((), self.node, self._prefs, min(self.cfg.initiator_bids, self.i),
-                                                   self.capacity, self.dynamic)
+            table, self._placed = self._bid((), min(self.cfg.initiator_bids, self.i))
             return table
         return ()
 
+    def _defend(self, table: Table) -> Table:
+        """An entry for a task already allocated in my view competes with the entry it was
+        allocated on: the better bid keeps it (the join keeps the better entry)."""
+        defence = [self.won_with[e.task] for e in table
+                   if e.task in self.won_with and e != self.won_with[e.task]]
+        return alloc.merge(table, tuple(defence), self.capacity) if defence else table
+
     def merge(self, local: Table, received: Table) -> Table:
-        table = alloc.merge(local, received, self.capacity)
+        table = self._defend(alloc.merge(local, received, self.capacity))
         if not self._bid_done:
             self._bid_done = True
-            table, self._placed = alloc.place_bids(table, self.node, self._prefs, self.i, self.capacity, self.dynamic)
+            table, self._placed = self._bid(table, self.i)
         return table
 
     def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
         allocation = alloc.allocate(table, self.rule, self.i)
-        self.apply(allocation, now_us)
+        empty = not table and now_us >= self.last_arrival_us
+        if complete:
+            self.apply(allocation, now_us, {e.task: e for e in table})
+            self.quiet_rounds = self.quiet_rounds + 1 if empty else 0
+        else:
+            # an incomplete view may differ from everyone else's: take nothing from it, and
+            # claim again next round what it says I won
+            self.claims = [e for e in table if allocation.get(e.task) == self.node]
+            self.quiet_rounds = 0
+        self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims else 0
+        self.stopped = self.quiet_rounds >= self.QUIET_ROUNDS or self.idle_rounds >= self.IDLE_ROUNDS
         return {"value": [list(e) for e in table], "allocation": {str(t): w for t, w in sorted(allocation.items())},
-                "placed": self._placed}
+                "applied": complete, "placed": self._placed}
 
     def join(self, a: Table, b: Table) -> Table:
         return alloc.merge(a, b, self.capacity)

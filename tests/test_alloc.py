@@ -249,15 +249,27 @@ def test_aata_equals_the_centralized_allocation_of_the_bid_matrix():
     assert len(pages) == -(-12 // robots[0].app.per_page)  # as many rounds as pages of bids
 
 
-def test_dbta_beats_nothing_silently_on_a_lossy_channel():
-    # with random frame loss, views can differ: whatever happens is counted, never hidden
-    sc = small("dbta", "static", tasks=18)
-    sc = replace(sc, radio=replace(sc.radio, loss_prob=0.3))
-    s = summarise(sc, inproc.run(sc))
+@pytest.mark.parametrize("loss, seed", [(0.3, 2), (0.8, 1), (0.8, 2)])
+def test_lossy_channel_views_differ_and_are_repaired_not_hidden(loss, seed):
+    # with heavy frame loss some robots end rounds incomplete: they take nothing from those
+    # rounds and claim their wins again; a task given twice is dropped by the worse bid's robot
+    sc = small("dbta", "static", tasks=20, seed=seed)
+    sc = replace(sc, radio=replace(sc.radio, loss_prob=loss))
+    robots = inproc.run(sc)
+    s = summarise(sc, robots)
     queued = [t for q in s["queues"].values() for t in q]
     assert s["tasks_allocated"] == len(set(queued))
     assert s["conflicts"] == sum(1 for t in set(queued) if queued.count(t) > 1)
-    assert s["unallocated"] == 18 - len(set(queued))
+    assert s["unallocated"] == 20 - len(set(queued)) == 0  # nothing lost
+    assert s["rounds"] < sc.allocation.max_rounds  # and the robots knew when to stop
+    incomplete = sum(1 for r in robots for x in r.protocol.results if not x["complete"])
+    if loss >= 0.8:
+        assert incomplete > 0  # the situation the repair is for did arise
+    for r in robots:
+        for rep in r.app.repairs:
+            assert rep["to"] != r.id and rep["what"] in ("dropped", "kept (already under way)")
+            if rep["what"] == "dropped":
+                assert rep["task"] not in [t for t, _s, _f in r.app.exec.done]
 
 
 @pytest.mark.parametrize("i, frames", [(2, 1), (3, 2), (4, 2), (5, 3)])
