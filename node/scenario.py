@@ -388,6 +388,13 @@ def parse(text: str, source: str = "<string>") -> Scenario:
     s = _apply_allocation(s)
     if "count" not in data.get("robots", {}) and s.robots.layout == "explicit":
         s = replace(s, robots=replace(s.robots, count=len(s.robots.positions_m)))
+    if s.tasks.pattern == "explicit":
+        try:
+            n = len(s.task_list())
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as e:
+            raise ScenarioError(source, "tasks.file", "a readable JSON list of [x, y] or [x, y, arrival_s] "
+                                "(or {\"tasks\": [{\"x_m\", \"y_m\", \"arrival_s\"}]})", str(e)) from None
+        s = replace(s, tasks=replace(s.tasks, count=n))
     _check_cross(s)
     return s
 

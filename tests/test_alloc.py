@@ -288,3 +288,42 @@ def test_a_packet_larger_than_one_frame_takes_more_frames_and_more_time(i, frame
     assert entries <= 2 * frames
     if frames > 1:
         assert entries > 2  # the aggregate really spilled into a second frame
+
+
+def test_explicit_robots_and_tasks_from_a_json_file(tmp_path):
+    import json
+
+    (tmp_path / "layout.json").write_text(json.dumps(
+        {"tasks": [{"x_m": 100.0, "y_m": 50.0, "arrival_s": 0.0}, {"x_m": 10.0, "y_m": 300.0, "arrival_s": 4.0},
+                   {"x_m": 500.0, "y_m": 500.0}]}))
+    (tmp_path / "s.toml").write_text("""
+[robots]
+layout = "explicit"
+positions_m = [[0.0, 0.0], [20.0, 0.0], [40.0, 0.0], [20.0, 20.0]]
+[chaos]
+slot_us = 4500
+[tasks]
+pattern = "explicit"
+file = "layout.json"
+[allocation]
+strategy = "dbta"
+""")
+    sc = load(tmp_path / "s.toml")
+    assert sc.n == 4 and sc.tasks.count == 3
+    tasks = sc.task_list()
+    assert [(t.x_m, t.y_m, t.arrival_us) for t in tasks] == [(100.0, 50.0, 0), (10.0, 300.0, 4_000_000),
+                                                              (500.0, 500.0, 0)]
+    s = summarise(sc, inproc.run(sc))
+    assert s["tasks_allocated"] == 3 and s["conflicts"] == 0
+    for r in inproc.run(sc):  # a task is never started before it is known
+        for t, start, _f in r.app.exec.done:
+            assert start >= tasks[t].arrival_us
+
+
+def test_a_bad_task_file_is_a_scenario_error(tmp_path):
+    from node.scenario import ScenarioError
+
+    (tmp_path / "s.toml").write_text('[tasks]\npattern = "explicit"\nfile = "missing.json"\n'
+                                     '[allocation]\nstrategy = "dbta"\n[chaos]\nslot_us = 4500\n')
+    with pytest.raises(ScenarioError, match=r"s\.toml: tasks\.file: expected a readable JSON"):
+        load(tmp_path / "s.toml")
