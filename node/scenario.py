@@ -273,7 +273,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
     "robots": {
         "count": _int(1, 4096), "layout": _str(("grid", "line", "explicit")),
         "spacing_m": _float(0, unit="metres", strict=True), "columns": _int(0),
-        "origin_m": _point, "jitter_m": _float(0, unit="metres"), "positions_m": _points,
+        "origin_m": _point, "jitter_m": _float(0, unit="metres"), "positions_m": _points, "file": _str(),
     },
     "radio": {
         "model": _str(MODELS), "range_m": _float(0, unit="metres", strict=True),
@@ -367,6 +367,22 @@ def _check_cross(s: Scenario) -> None:
         raise ScenarioError(src, "chaos.max_slots", f"fewer than the {period_slots} slots of one period", c.max_slots)
 
 
+def _robot_file(source: str, name: str) -> tuple[tuple[float, float], ...]:
+    """Robot start positions from JSON: [[x, y], ...] or {"robots": [...]}, relative to the scenario."""
+    import json
+
+    path = Path(name)
+    if not path.is_absolute() and not source.startswith("<"):
+        path = Path(source).parent / path
+    try:
+        data = json.loads(path.read_text())
+        if isinstance(data, dict):
+            data = data["robots"]
+        return _points([list(p)[:2] for p in data])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ScenarioError(source, "robots.file", "a readable JSON list of [x, y] robot positions", str(e)) from None
+
+
 def parse(text: str, source: str = "<string>") -> Scenario:
     try:
         data = tomllib.loads(text)
@@ -376,17 +392,21 @@ def parse(text: str, source: str = "<string>") -> Scenario:
         if name not in SCHEMA:
             raise ScenarioError(source, name, f"one of the sections [{'], ['.join(SCHEMA)}]", has_got=False)
     meta = _section(source, data, "scenario")
+    robots = _section(source, data, "robots")
+    if "file" in robots:
+        robots["positions_m"] = _robot_file(source, robots.pop("file"))
+        robots.setdefault("layout", "explicit")
     s = Scenario(
         name=meta.get("name", Path(source).stem), description=meta.get("description", ""),
         seed=meta.get("seed", 1), source=source, text=text,
-        robots=Robots(**_section(source, data, "robots")),
+        robots=Robots(**robots),
         radio=RadioModel(**_section(source, data, "radio")),
         chaos=ChaosConfig(**_section(source, data, "chaos")),
         tasks=TasksConfig(**_section(source, data, "tasks")),
         allocation=AllocConfig(**_section(source, data, "allocation")),
     )
     s = _apply_allocation(s)
-    if "count" not in data.get("robots", {}) and s.robots.layout == "explicit":
+    if "count" not in robots and s.robots.layout == "explicit":
         s = replace(s, robots=replace(s.robots, count=len(s.robots.positions_m)))
     if s.tasks.pattern == "explicit":
         try:

@@ -296,10 +296,10 @@ def test_explicit_robots_and_tasks_from_a_json_file(tmp_path):
     (tmp_path / "layout.json").write_text(json.dumps(
         {"tasks": [{"x_m": 100.0, "y_m": 50.0, "arrival_s": 0.0}, {"x_m": 10.0, "y_m": 300.0, "arrival_s": 4.0},
                    {"x_m": 500.0, "y_m": 500.0}]}))
+    (tmp_path / "robots.json").write_text(json.dumps([[0.0, 0.0], [20.0, 0.0], [40.0, 0.0], [20.0, 20.0]]))
     (tmp_path / "s.toml").write_text("""
 [robots]
-layout = "explicit"
-positions_m = [[0.0, 0.0], [20.0, 0.0], [40.0, 0.0], [20.0, 20.0]]
+file = "robots.json"
 [chaos]
 slot_us = 4500
 [tasks]
@@ -310,6 +310,7 @@ strategy = "dbta"
 """)
     sc = load(tmp_path / "s.toml")
     assert sc.n == 4 and sc.tasks.count == 3
+    assert sc.positions() == [(0.0, 0.0), (20.0, 0.0), (40.0, 0.0), (20.0, 20.0)]
     tasks = sc.task_list()
     assert [(t.x_m, t.y_m, t.arrival_us) for t in tasks] == [(100.0, 50.0, 0), (10.0, 300.0, 4_000_000),
                                                               (500.0, 500.0, 0)]
