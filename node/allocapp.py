@@ -90,7 +90,7 @@ class _Allocating:
         self.exec = Executor(pos, self.cfg.speed_mps)
         self.last_arrival_us = max((t.arrival_us for t in tasks), default=0)
 
-    def available(self, now_us: int) -> list[Task]:  # noqa: D102
+    def available(self, now_us: int) -> list[Task]:
         return [t for t in self.tasks if t.arrival_us <= now_us and t.id not in self.allocated]
 
     def prefs(self, now_us: int, tasks: list[Task] | None = None) -> list[tuple[int, int]]:
