@@ -1,14 +1,24 @@
-"""Reading run logs (MCAP) back: messages by topic and robot, decoded."""
+"""Reading run logs (MCAP) back: messages by topic and robot, decoded.
+
+The reader streams the file record by record, so a log whose recorder was killed mid-write is
+read up to the last complete record: :class:`Log` says where it stopped (``truncated``) instead
+of raising.
+"""
 
 from __future__ import annotations
 
+import logging
 from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
-from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
 
 from node.wire import decode_json, decode_rx
+
+log = logging.getLogger(__name__)
 
 
 class LogMessage(NamedTuple):
@@ -19,17 +29,41 @@ class LogMessage(NamedTuple):
     publish_time_ns: int
 
 
+@dataclass
+class Log:
+    """Everything a run log holds, in file order."""
+    path: Path
+    messages: list[LogMessage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    truncated: str | None = None  # why reading stopped early, if it did
+
+    @classmethod
+    def read(cls, path: str | Path) -> "Log":
+        out = cls(Path(path))
+        channels: dict[int, tuple[str, int]] = {}
+        with open(path, "rb") as f:
+            try:
+                for rec in StreamReader(f, record_size_limit=1 << 28).records:
+                    if isinstance(rec, Channel):
+                        topic, _, node = rec.topic.partition("/")
+                        channels[rec.id] = (topic, int(node) if node.isdigit() else -1)
+                    elif isinstance(rec, Message):
+                        topic, node = channels.get(rec.channel_id, ("?", -1))
+                        out.messages.append(LogMessage(topic, node, rec.data, rec.log_time, rec.publish_time))
+                    elif isinstance(rec, Metadata):
+                        out.metadata[rec.name] = dict(rec.metadata)
+            except Exception as e:  # a truncated or damaged tail: keep what was read
+                out.truncated = f"{type(e).__name__}: {e}".strip()
+                log.warning("%s: log ends early (%s); read %d messages", path, out.truncated, len(out.messages))
+        return out
+
+
 def messages(path: str | Path) -> Iterator[LogMessage]:
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, msg in reader.iter_messages(log_time_order=False):
-            topic, _, node = channel.topic.partition("/")
-            yield LogMessage(topic, int(node), msg.data, msg.log_time, msg.publish_time)
+    yield from Log.read(path).messages
 
 
 def metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    with open(path, "rb") as f:
-        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    return Log.read(path).metadata
 
 
 def receptions(path: str | Path) -> dict[int, list[tuple[int, int, tuple[int, ...]]]]:

@@ -95,12 +95,7 @@ class Chaos:
 
     # --- time ---------------------------------------------------------------------------------
     def round_of(self, tick: int) -> int:
-        r = tick * self.cfg.slot_us // self.cfg.period_us
-        while self.cfg.round_start_tick(r + 1) <= tick:
-            r += 1
-        while r > 0 and self.cfg.round_start_tick(r) > tick:
-            r -= 1
-        return r
+        return self.cfg.round_of(tick)
 
     def _event(self, tick: int, kind: str, **kw: Any) -> None:
         st = self.st

@@ -129,6 +129,57 @@ def record(ctx: typer.Context) -> None:
 
 
 @app.command()
+def replay(
+    log_file: Path = typer.Argument(..., help="A run's MCAP log."),
+    verify: bool = typer.Option(False, "--verify", help="Recompute every reception and the summary; exit 1 on any mismatch."),
+    summary: Optional[Path] = typer.Option(None, "--summary", help="summary.json to compare (default: beside the log)."),
+    publish: bool = typer.Option(False, "--publish", help="Put the recorded traffic back on a Zenoh bus."),
+    speed: float = typer.Option(1.0, "--speed", help="With --publish: times real time (0 = as fast as possible)."),
+    connect: list[str] = typer.Option([], "--connect", help="With --publish: Zenoh endpoint(s)."),
+    run_id: Optional[str] = typer.Option(None, "--run", help="With --publish: run id for the keys (default: the recorded one)."),
+) -> None:
+    """Verify a run log against the physics, or replay it on a Zenoh bus."""
+    from rich.console import Console
+
+    from analysis import replay as replay_mod
+
+    console = Console()
+    if not log_file.is_file():
+        typer.echo(f"error: {log_file}: no such file", err=True)
+        raise typer.Exit(2)
+    if not verify and not publish:
+        typer.echo("error: say --verify and/or --publish", err=True)
+        raise typer.Exit(2)
+    code = 0
+    if verify:
+        try:
+            v = replay_mod.verify(log_file, summary)
+        except ValueError as e:
+            typer.echo(f"error: {e}", err=True)
+            raise typer.Exit(2)
+        if v.truncated:
+            console.print(f"[yellow]warning[/]: the log ends early ({v.truncated}); verified what it holds")
+        console.print(f"{v.records} messages, {v.receptions} receptions recomputed in {v.seconds:.2f} s "
+                      f"({(v.records + v.receptions) / max(v.seconds, 1e-9):,.0f} records/s); "
+                      f"{len(v.mismatches)} mismatches" + (f"; {v.malformed} malformed records skipped" if v.malformed else ""))
+        for m in v.mismatches[:50]:
+            console.print(f"  [red]mismatch[/] {m}")
+        if len(v.mismatches) > 50:
+            console.print(f"  ... and {len(v.mismatches) - 50} more")
+        if v.summary_checked:
+            console.print(f"summary: {len(v.metric_diffs)} differences from the log")
+            for d in v.metric_diffs[:50]:
+                console.print(f"  [red]differs[/] {d}")
+        else:
+            console.print("summary: no summary.json beside the log (give --summary to compare)")
+        code = 0 if v.ok else 1
+    if publish:
+        n = replay_mod.publish(log_file, connect, speed, run_id)
+        console.print(f"published {n} messages")
+    raise typer.Exit(code)
+
+
+@app.command()
 def bench(
     scenario: Path = typer.Argument(DEMO),
     robots: Optional[int] = typer.Option(None, "--robots"),

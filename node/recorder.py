@@ -39,7 +39,7 @@ _RESULT_SCHEMA = {
 
 
 class McapRecorder:
-    def __init__(self, out: str | BinaryIO, scenario: Scenario, meta: dict[str, str], chunk_size: int = 64 * 1024):
+    def __init__(self, out: str | BinaryIO, scenario: Scenario, meta: dict[str, str], chunk_size: int = 16 * 1024):
         self._own = isinstance(out, str)
         self._f = open(out, "wb") if isinstance(out, str) else out
         self.w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.NONE)
@@ -48,7 +48,12 @@ class McapRecorder:
         self.w.add_metadata("run", {
             "scenario_name": scenario.name, "scenario_source": scenario.source, "scenario_toml": scenario.text,
             "seed": str(scenario.seed), "robots": str(scenario.n), "tick_us": str(scenario.tick_us),
-            "version": __version__, **{k: str(v) for k, v in meta.items()},
+            "version": __version__,
+            # what turned the TOML into this run's scenario (the CLI overrides), for replay
+            "overrides": json.dumps({"robots": scenario.n, "seed": scenario.seed,
+                                     "strategy": scenario.allocation.strategy, "tasks": scenario.tasks.count,
+                                     "pattern": scenario.tasks.pattern}),
+            **{k: str(v) for k, v in meta.items()},
         })
         self._schemas = {
             "event": self.w.register_schema("mrta.event", "jsonschema", json.dumps(_EVENT_SCHEMA).encode()),

@@ -91,6 +91,15 @@ class ChaosConfig:
         """First slot of round ``r``: rounds start every period, on the next slot boundary."""
         return -(-(r * self.period_us) // self.slot_us)
 
+    def round_of(self, tick: int) -> int:
+        """The round whose period holds ``tick``."""
+        r = tick * self.slot_us // self.period_us
+        while self.round_start_tick(r + 1) <= tick:
+            r += 1
+        while r > 0 and self.round_start_tick(r) > tick:
+            r -= 1
+        return r
+
     @property
     def end_tick(self) -> int:
         return self.round_start_tick(self.rounds)

@@ -1,0 +1,217 @@
+"""Replay a run log: verify every reception, recompute the metrics, or put the traffic back on a bus.
+
+Verification recomputes, with the same pure function the robots used (:func:`node.radio.resolve`),
+what every robot must have decoded in every tick it reported listening, from the air records
+alone (the transmissions in that tick, minus those of a neighbour the robot had declared lost
+from that tick on), and compares it with what the robot reported. It then recomputes the
+summary from the log: radio-on time, frames, collisions and captures per round and robot from
+the raw air and reception records (not from what the robots counted), everything else from the
+robots' recorded results, and compares the lot with ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from node import radio
+from node.radio import Rx, Tx
+from node.scenario import Scenario, parse
+from node.wire import TX, Malformed, decode_air, decode_json, decode_rx
+
+from . import summary as summary_mod
+from .log import Log
+
+# summary fields that describe the execution rather than the run's outcome
+NOT_REPLAYABLE = {"wall_s", "timing", "run_id", "exit_codes", "recorder_exit_code", "transport", "dead"}
+
+
+@dataclass
+class Mismatch:
+    tick: int
+    node: int
+    reported: tuple
+    recomputed: tuple
+
+    def __str__(self) -> str:
+        return (f"tick {self.tick} robot {self.node}: reported {_fmt(self.reported)}, "
+                f"recomputed {_fmt(self.recomputed)}")
+
+
+def _fmt(o: tuple) -> str:
+    kind, senders = o
+    return Rx(kind).name.lower() + (f" from {list(senders)}" if senders else "")
+
+
+@dataclass
+class Verification:
+    path: Path
+    records: int = 0
+    receptions: int = 0
+    mismatches: list[Mismatch] = field(default_factory=list)
+    metric_diffs: list[str] = field(default_factory=list)
+    summary_checked: bool = False
+    truncated: str | None = None
+    malformed: int = 0
+    seconds: float = 0.0
+    recomputed: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.mismatches and not self.metric_diffs
+
+
+def scenario_of(log: Log) -> Scenario:
+    meta = log.metadata.get("run")
+    if meta is None:
+        raise ValueError(f"{log.path}: no 'run' metadata record (not an mrta log?)")
+    sc = parse(meta.get("scenario_toml", ""), meta.get("scenario_source", str(log.path)))
+    ov = json.loads(meta.get("overrides", "{}") or "{}")
+    strategy = ov.get("strategy")
+    return sc.with_overrides(robots=ov.get("robots", int(meta.get("robots", sc.n))),
+                             seed=ov.get("seed", int(meta.get("seed", sc.seed))),
+                             strategy=strategy,
+                             tasks=ov.get("tasks") if strategy not in (None, "none") else None,
+                             pattern=ov.get("pattern") if strategy not in (None, "none") else None)
+
+
+def verify(path: str | Path, summary_path: str | Path | None = None) -> Verification:
+    t0 = time.perf_counter()
+    log = Log.read(path)
+    v = Verification(Path(path), truncated=log.truncated)
+    sc = scenario_of(log)
+    model, seed, tick_us = sc.radio, sc.seed, sc.tick_us
+    round_of = sc.chaos.round_of
+    txs_at: dict[int, list[Tx]] = defaultdict(list)
+    pos: dict[int, tuple[float, float]] = {}
+    tx_ticks: dict[int, list[int]] = defaultdict(list)
+    reported: dict[int, list] = defaultdict(list)
+    lost: dict[int, dict[int, int]] = defaultdict(dict)
+    results: dict[int, dict] = {}
+    for m in log.messages:
+        v.records += 1
+        try:
+            if m.topic == "air":
+                rec = decode_air(m.data, expect_node=m.node)
+                pos.setdefault(rec.node, (rec.x_m, rec.y_m))
+                if rec.action == TX:
+                    txs_at[rec.tick].append(Tx(rec.node, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame))
+                    tx_ticks[rec.node].append(rec.tick)
+            elif m.topic == "rx":
+                node, entries = decode_rx(m.data)
+                reported[node].extend(entries)
+            elif m.topic == "event":
+                ev = decode_json(m.data)
+                if ev.get("kind") == "neighbour_lost":
+                    lost[ev["node"]][ev["neighbour"]] = ev["tick"]
+            elif m.topic == "result":
+                r = decode_json(m.data)
+                results[int(r["node"])] = r
+        except (Malformed, KeyError, TypeError, ValueError):
+            v.malformed += 1
+    # every reported reception, recomputed
+    stats: dict[tuple[int, int], dict[str, int]] = defaultdict(lambda: defaultdict(int))  # (round, node)
+    resolve = radio.resolve
+    for node, entries in reported.items():
+        here = pos.get(node)
+        gone = lost.get(node, {})
+        for tick, kind, senders in entries:
+            v.receptions += 1
+            txs = txs_at.get(tick)
+            if txs and gone:
+                txs = [t for t in txs if not (t.sender in gone and tick >= gone[t.sender])]
+            out = resolve(model, seed, tick, node, here, txs) if txs and here else radio.SILENCE
+            if out.kind != kind or out.senders != senders:
+                v.mismatches.append(Mismatch(tick, node, (int(kind), tuple(senders)), (int(out.kind), out.senders)))
+            s = stats[(round_of(tick), node)]
+            s["listen"] += 1
+            s["collisions"] += out.kind == Rx.COLLISION
+            s["captures"] += bool(out.captured)
+    for node, ticks in tx_ticks.items():
+        for tick in ticks:
+            stats[(round_of(tick), node)]["tx"] += 1
+    v.recomputed = _recomputed_summary(sc, results, stats, tick_us)
+    if summary_path is None:
+        cand = Path(path).with_name("summary.json")
+        summary_path = cand if cand.exists() else None
+    if summary_path is not None:
+        v.summary_checked = True
+        v.metric_diffs = _compare(json.loads(Path(summary_path).read_text()), v.recomputed)
+    v.seconds = time.perf_counter() - t0
+    return v
+
+
+def _recomputed_summary(sc: Scenario, results: dict[int, dict], stats, tick_us: int) -> dict:
+    s = summary_mod.build(sc, results, transport="replay", wall_s=0.0, run_id="", dead=[])
+    for row in s["per_round"]:
+        r = row["round"]
+        nodes = [int(k) for k in row["radio_on_s"]]
+        row["radio_on_s"] = {str(k): (stats[(r, k)]["listen"] + stats[(r, k)]["tx"]) * tick_us / 1e6 for k in nodes}
+        row["frames_sent"] = sum(stats[(r, k)]["tx"] for k in nodes)
+        row["collisions"] = sum(stats[(r, k)]["collisions"] for k in nodes)
+        row["captures"] = sum(stats[(r, k)]["captures"] for k in nodes)
+    s["radio_on_s"] = round(sum(sum(x["radio_on_s"].values()) for x in s["per_round"]), 6)
+    return s
+
+
+def _compare(expected, got, where: str = "") -> list[str]:
+    diffs: list[str] = []
+    if isinstance(expected, dict) and isinstance(got, dict):
+        for k in expected:
+            if not where and k in NOT_REPLAYABLE:
+                continue
+            if k not in got:
+                diffs.append(f"{where}{k}: in summary.json, not recomputed")
+            else:
+                diffs += _compare(expected[k], got[k], f"{where}{k}.")
+    elif isinstance(expected, list) and isinstance(got, list):
+        if len(expected) != len(got):
+            diffs.append(f"{where[:-1]}: {len(expected)} items in summary.json, {len(got)} recomputed")
+        for i, (a, b) in enumerate(zip(expected, got)):
+            diffs += _compare(a, b, f"{where}{i}.")
+    elif isinstance(expected, float) or isinstance(got, float):
+        if expected is None or got is None or not math.isclose(expected, got, rel_tol=1e-9, abs_tol=1e-6):
+            diffs.append(f"{where[:-1]}: summary.json {expected!r}, recomputed {got!r}")
+    elif expected != got:
+        diffs.append(f"{where[:-1]}: summary.json {expected!r}, recomputed {got!r}")
+    return diffs
+
+
+def publish(path: str | Path, connect: list[str], speed: float, run_id: str | None = None,
+            on_message: Callable[[int, int], None] | None = None) -> int:
+    """Put a log's messages back on a Zenoh bus in virtual-time order, ``speed`` times real time
+    (0: as fast as possible). Keys as recorded: ``mrta/<run>/<topic>/<robot>``. Returns the count."""
+    import zenoh
+
+    from node.transport.zenoh_bus import make_config
+
+    log = Log.read(path)
+    run = run_id or log.metadata.get("run", {}).get("run_id", "replay")
+    msgs = sorted(log.messages, key=lambda m: m.log_time_ns)  # stable: file order within a time
+    sent = 0
+    with zenoh.open(make_config("client", connect=connect, connect_timeout_ms=30_000)) as session:
+        pubs: dict[str, object] = {}
+        start_wall = time.monotonic()
+        first = msgs[0].log_time_ns if msgs else 0
+        for m in msgs:
+            if speed > 0:
+                due = start_wall + (m.log_time_ns - first) / 1e9 / speed
+                delay = due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)  # pacing to the wall clock is the point of --speed
+            key = f"mrta/{run}/{m.topic}/{m.node}"
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub.put(m.data)
+            sent += 1
+            if on_message:
+                on_message(sent, len(msgs))
+        for p in pubs.values():
+            p.undeclare()
+    return sent

@@ -1,0 +1,131 @@
+"""Replay verification: every reception recomputed from the air records, the summary from the log."""
+
+from __future__ import annotations
+
+import shutil
+import threading
+
+import pytest
+import zenoh
+from mcap.writer import CompressionType, Writer
+from typer.testing import CliRunner
+
+from analysis import replay
+from analysis.log import Log
+from node.cli import app
+from node.launcher import RunOptions, free_port, launch
+from node.radio import Rx
+from node.scenario import load
+from node.transport.zenoh_bus import make_config
+from node.wire import decode_rx, encode_rx
+
+
+def run(tmp_path, name, transport="inproc", **over):
+    path = over.pop("path", "scenarios/paper-static.toml")
+    sc = load(path).with_overrides(**over)
+    launch(sc, RunOptions(out=tmp_path / name, transport=transport))
+    return tmp_path / name / "run.mcap"
+
+
+@pytest.mark.parametrize("strategy", ["dbta", "ibta", "aata", "dbta3"])
+def test_verification_passes_for_every_strategy(tmp_path, strategy):
+    v = replay.verify(run(tmp_path, strategy, strategy=strategy, tasks=12, robots=9, pattern="continuous"))
+    assert v.receptions > 100 and v.records > 100
+    assert v.mismatches == [] and v.metric_diffs == [] and v.summary_checked and v.ok
+
+
+def test_verification_passes_on_a_max_run_and_over_zenoh(tmp_path):
+    for transport in ("inproc", "zenoh"):
+        v = replay.verify(run(tmp_path, transport, transport=transport, path="scenarios/line.toml"))
+        assert v.ok and v.summary_checked and v.receptions > 50, (transport, v.mismatches[:3], v.metric_diffs[:3])
+
+
+def test_verification_of_a_run_with_a_crash(tmp_path):
+    sc = load("scenarios/line.toml")
+    launch(sc, RunOptions(out=tmp_path / "k", transport="zenoh", kill={3: 1}))
+    v = replay.verify(tmp_path / "k" / "run.mcap")
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3])
+
+
+def _rewrite(src, dst, change):
+    """Copy a log, passing every message through ``change(topic, node, data) -> data``."""
+    log = Log.read(src)
+    with open(dst, "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start()
+        for name, meta in log.metadata.items():
+            w.add_metadata(name, meta)
+        channels = {}
+        for m in log.messages:
+            key = (m.topic, m.node)
+            if key not in channels:
+                channels[key] = w.register_channel(f"{m.topic}/{m.node}", "msgpack", 0)
+            w.add_message(channels[key], log_time=m.log_time_ns, data=change(m.topic, m.node, m.data),
+                          publish_time=m.publish_time_ns)
+        w.finish()
+
+
+def test_a_corrupted_reception_fails_and_names_tick_and_node(tmp_path):
+    good = run(tmp_path, "good", strategy="dbta", tasks=8, robots=9)
+    shutil.copy(good.with_name("summary.json"), tmp_path / "summary.json")
+    done = {}
+
+    def change(topic, node, data):
+        if topic == "rx" and not done:
+            n, entries = decode_rx(data)
+            for i, (t, k, s) in enumerate(entries):
+                if k == Rx.RX:
+                    entries[i] = (t, Rx.COLLISION, ())
+                    done["at"] = (t, n)
+                    return encode_rx(n, entries)
+        return data
+
+    bad = tmp_path / "run.mcap"
+    _rewrite(good, bad, change)
+    assert replay.verify(tmp_path / "run.mcap").ok is False
+    tick, node = done["at"]
+    v = replay.verify(bad)
+    assert [(m.tick, m.node) for m in v.mismatches] == [(tick, node)]
+    assert v.mismatches[0].reported == (int(Rx.COLLISION), ()) and v.mismatches[0].recomputed[0] == int(Rx.RX)
+    res = CliRunner().invoke(app, ["replay", str(bad), "--verify"])
+    assert res.exit_code == 1
+    assert f"tick {tick} robot {node}" in res.output
+    ok = CliRunner().invoke(app, ["replay", str(good), "--verify"])
+    assert ok.exit_code == 0, ok.output
+
+
+def test_a_truncated_log_is_read_up_to_the_cut(tmp_path):
+    good = run(tmp_path, "t", strategy="dbta", tasks=12, robots=9)
+    full = replay.verify(good)
+    assert good.stat().st_size > 4 * 16 * 1024  # several of the recorder's small chunks
+    data = good.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])  # as if the recorder died mid-write
+    v = replay.verify(cut, summary_path=None)
+    assert v.truncated
+    assert 0 < v.receptions < full.receptions
+    assert v.mismatches == []  # what it could verify, it verified
+    res = CliRunner().invoke(app, ["replay", str(cut), "--verify", "--summary", str(good.with_name("summary.json"))])
+    assert "ends early" in res.output
+    assert res.exit_code == 1  # the cut log cannot reproduce the whole summary
+
+
+def test_publish_puts_the_recorded_traffic_back_in_time_order(tmp_path):
+    good = run(tmp_path, "p", path="scenarios/line.toml")
+    ordered = sorted(Log.read(good).messages, key=lambda m: m.log_time_ns)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    got: list[tuple[str, bytes]] = []
+    all_in = threading.Event()
+
+    def on_sample(s):
+        got.append((str(s.key_expr), s.payload.to_bytes()))
+        if len(got) == len(ordered):
+            all_in.set()
+
+    with zenoh.open(make_config("router", listen=[endpoint])) as router:
+        sub = router.declare_subscriber("mrta/replayed/**", on_sample)
+        assert replay.publish(good, [endpoint], speed=0, run_id="replayed") == len(ordered)
+        assert all_in.wait(60), f"{len(got)} of {len(ordered)} arrived"
+        sub.undeclare()
+    assert [d for _, d in got] == [m.data for m in ordered]
+    assert [k for k, _ in got] == [f"mrta/replayed/{m.topic}/{m.node}" for m in ordered]
