@@ -179,6 +179,79 @@ def replay(
     raise typer.Exit(code)
 
 
+def _int_range(text: str, what: str) -> list[int]:
+    """'10..140:10' or '10,20,30' or '140'."""
+    try:
+        if ".." in text:
+            lo, rest = text.split("..")
+            hi, _, step = rest.partition(":")
+            return list(range(int(lo), int(hi) + 1, int(step or 1)))
+        return [int(x) for x in text.split(",") if x]
+    except ValueError:
+        typer.echo(f"error: {what}: expected N, N,M,... or LO..HI[:STEP], got {text!r}", err=True)
+        raise typer.Exit(2)
+
+
+@app.command()
+def sweep(
+    out: Path = typer.Option(Path("out/sweep.csv"), "--out", "-o", help="CSV table to append to (resumable)."),
+    strategies: str = typer.Option("dbta,ibta,aata", "--strategies", help="Comma-separated strategies."),
+    patterns: str = typer.Option("static,spiking,continuous", "--patterns", help="Comma-separated patterns."),
+    tasks: str = typer.Option("10..140:10", "--tasks", help="Task counts: N, N,M,... or LO..HI[:STEP]."),
+    seeds: str = typer.Option("1..15", "--seeds", help="Seeds: N, N,M,... or LO..HI."),
+    robots: int = typer.Option(25, "--robots"),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Worker processes (default: all cores)."),
+) -> None:
+    """Run the paper's experiment grid in-process on all cores; a finished cell is never rerun."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from analysis import sweep as sweep_mod
+    from node.scenario import PATTERNS, STRATEGIES
+
+    strat = [x for x in strategies.split(",") if x]
+    pats = [x for x in patterns.split(",") if x]
+    for x in strat:
+        if x not in STRATEGIES or x == "none":
+            typer.echo(f"error: --strategies: unknown strategy {x!r}", err=True)
+            raise typer.Exit(2)
+    for x in pats:
+        if x not in PATTERNS or x == "explicit":
+            typer.echo(f"error: --patterns: unknown pattern {x!r}", err=True)
+            raise typer.Exit(2)
+    cells = sweep_mod.grid(strat, pats, _int_range(tasks, "--tasks"), _int_range(seeds, "--seeds"), robots)
+    console = Console()
+    with Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("sweep", total=None)
+
+        def on_row(k: int, n: int, row: dict) -> None:
+            bar.update(task, completed=k, total=n)
+
+        ran, skipped = sweep_mod.sweep(cells, out, jobs, on_row)
+    console.print(f"{ran} cells run, {skipped} already in {out}")
+
+
+@app.command()
+def figures(
+    results: Path = typer.Argument(..., help="A sweep's CSV table."),
+    out: Path = typer.Option(Path("out/figures"), "--out", "-o", help="Folder for the PNG and SVG files."),
+) -> None:
+    """The paper's figures from a sweep table (PNG and SVG)."""
+    from analysis import figures as figures_mod
+
+    if not results.is_file():
+        typer.echo(f"error: {results}: no such file", err=True)
+        raise typer.Exit(2)
+    try:
+        paths = figures_mod.make(results, out)
+    except (ValueError, KeyError) as e:
+        typer.echo(f"error: {results}: {e}", err=True)
+        raise typer.Exit(2)
+    for p in paths:
+        typer.echo(str(p))
+
+
 @app.command()
 def bench(
     scenario: Path = typer.Argument(DEMO),

@@ -69,6 +69,7 @@ class RunOptions:
     start_timeout_s: float = 120.0
     finish_timeout_s: float = 600.0
     on_progress: Callable[[Progress], None] | None = None
+    record: bool = True  # False (inproc only): no run.mcap or summary.json, for sweeps
 
 
 def _json_or_none(payload: bytes) -> dict | None:
@@ -125,14 +126,18 @@ def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], n
 def launch(scenario: Scenario, opts: RunOptions) -> dict:
     if opts.transport not in TRANSPORTS:
         raise ValueError(f"unknown transport {opts.transport!r}; expected one of {', '.join(TRANSPORTS)}")
+    if not opts.record and opts.transport != "inproc":
+        raise ValueError("only the inproc transport can run without recording")
     out = Path(opts.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if opts.record:
+        out.mkdir(parents=True, exist_ok=True)
     run_id = opts.run_id or f"{scenario.name}-{uuid.uuid4().hex[:8]}".replace("/", "-").replace("*", "-")
     if opts.transport == "inproc":
         summary = _launch_inproc(scenario, opts, out, run_id)
     else:
         summary = _launch_zenoh(scenario, opts, out, run_id)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if opts.record:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -143,11 +148,13 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running", tasks=_n_tasks(scenario))
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
-    rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"})
+    rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"}) \
+        if opts.record else None
     crash = {k: scenario.chaos.round_start_tick(r) for k, r in opts.kill.items()}
     try:
         def sink(topic: str, node: int, data: bytes) -> None:
-            rec.write(topic, node, data, time.time_ns())
+            if rec is not None:
+                rec.write(topic, node, data, time.time_ns())
             if topic == "event":
                 _note_event(decode_json(data), prog, round_walls, time.monotonic())
             elif topic == "result":
@@ -163,7 +170,8 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
 
         inproc.run(scenario, sink, crash=crash, on_progress=tick_progress)
     finally:
-        rec.finish()
+        if rec is not None:
+            rec.finish()
     wall = time.monotonic() - t0
     dead = sorted(set(range(scenario.n)) - set(results))
     prog.dead, prog.phase = set(dead), "done"

@@ -1,0 +1,110 @@
+"""``mrta figures``: the paper's figures from a sweep table, as PNG and SVG.
+
+- ``makespan``, ``convergence``, ``radio_on``: the metric against the number of tasks, one panel
+  per arrival pattern (static, spiking, continuous), DBTA / IBTA / AATA, mean and standard
+  deviation over seeds (the paper's figures 5-7), for the most common robot count;
+- ``bids``: DBTA_2..5 (with IBTA and AATA when present) makespan and convergence at 10 robots
+  and the largest task count (the paper's figure 8);
+- ``syn_vs_asyn``: syn-DBTA (Chaos) against asyn-DBTA (netflood) makespan, when the table has
+  netflood rows.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from .sweep import read  # noqa: E402
+
+LABELS = {"dbta": "DBTA", "ibta": "IBTA", "aata": "AATA", "dbta2": "DBTA$_2$", "dbta3": "DBTA$_3$",
+          "dbta4": "DBTA$_4$", "dbta5": "DBTA$_5$"}
+METRIC_TITLES = {"makespan_s": "makespan (s)", "convergence_s": "convergence time (s)",
+                 "radio_on_s": "total radio-on time (s)"}
+PATTERNS = ("static", "spiking", "continuous")
+
+
+def _mean_sd(xs: list[float]) -> tuple[float, float]:
+    return statistics.mean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    paths = [out / f"{name}.png", out / f"{name}.svg"]
+    for p in paths:
+        fig.savefig(p, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+def make(results: str | Path, out: str | Path) -> list[Path]:
+    rows = [r for r in read(results) if r["makespan_s"] is not None]
+    if not rows:
+        raise ValueError(f"{results}: no finished rows")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    chaos = [r for r in rows if r["protocol"] == "chaos"]
+    robots = Counter(r["robots"] for r in chaos).most_common(1)[0][0] if chaos else None
+    main = [r for r in chaos if r["robots"] == robots and r["strategy"] in ("dbta", "ibta", "aata")]
+    for metric, title in METRIC_TITLES.items():
+        patterns = [p for p in PATTERNS if any(r["pattern"] == p for r in main)]
+        if not patterns:
+            break
+        fig, axes = plt.subplots(1, len(patterns), figsize=(5 * len(patterns), 3.8), squeeze=False)
+        for ax, pattern in zip(axes[0], patterns):
+            for strategy in ("dbta", "ibta", "aata"):
+                by_tasks = defaultdict(list)
+                for r in main:
+                    if r["pattern"] == pattern and r["strategy"] == strategy and r[metric] is not None:
+                        by_tasks[r["tasks"]].append(r[metric])
+                if not by_tasks:
+                    continue
+                xs = sorted(by_tasks)
+                ms = [_mean_sd(by_tasks[x]) for x in xs]
+                ax.errorbar(xs, [m for m, _ in ms], yerr=[s for _, s in ms], marker="o", ms=3, capsize=2,
+                            label=LABELS[strategy])
+            ax.set_title(f"{pattern} arrival")
+            ax.set_xlabel("number of tasks")
+            ax.set_ylabel(title)
+            ax.grid(alpha=0.3)
+            ax.legend()
+        fig.suptitle(f"{title}, {robots} robots (mean ± sd over seeds)", y=1.03)
+        written += _save(fig, out, metric.removesuffix("_s"))
+    bids = [r for r in chaos if r["robots"] == 10]
+    if bids:
+        top = max(r["tasks"] for r in bids)
+        order = [s for s in ("dbta2", "dbta3", "dbta4", "dbta5", "ibta", "aata") if any(r["strategy"] == s for r in bids)]
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+        for ax, metric in zip(axes, ("makespan_s", "convergence_s")):
+            vals = [_mean_sd([r[metric] for r in bids if r["strategy"] == s and r["tasks"] == top
+                              and r[metric] is not None] or [0.0]) for s in order]
+            ax.bar([LABELS[s] for s in order], [m for m, _ in vals], yerr=[s for _, s in vals], capsize=3)
+            ax.set_ylabel(METRIC_TITLES[metric])
+            ax.grid(axis="y", alpha=0.3)
+        fig.suptitle(f"effect of more bids: 10 robots, {top} tasks (mean ± sd)")
+        written += _save(fig, out, "bids")
+    asyn = [r for r in rows if r["protocol"] == "netflood"]
+    if asyn:
+        fig, axes = plt.subplots(1, len(PATTERNS), figsize=(15, 3.8))
+        for ax, pattern in zip(axes, PATTERNS):
+            for proto, label in (("chaos", "syn-DBTA"), ("netflood", "asyn-DBTA")):
+                by = defaultdict(list)
+                for r in rows:
+                    if r["protocol"] == proto and r["strategy"] == "dbta" and r["pattern"] == pattern:
+                        by[r["tasks"]].append(r["makespan_s"])
+                if by:
+                    xs = sorted(by)
+                    ms = [_mean_sd(by[x]) for x in xs]
+                    ax.errorbar(xs, [m for m, _ in ms], yerr=[s for _, s in ms], marker="o", ms=3, capsize=2,
+                                label=label)
+            ax.set_title(f"{pattern} arrival")
+            ax.set_xlabel("number of tasks")
+            ax.set_ylabel("makespan (s)")
+            ax.legend()
+        written += _save(fig, out, "syn_vs_asyn")
+    return written

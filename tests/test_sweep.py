@@ -1,0 +1,72 @@
+"""The sweep is resumable (every cell exactly once) and its table makes the paper's figures."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from analysis import figures, sweep
+from node.cli import app
+from typer.testing import CliRunner
+
+
+def small_grid():
+    return sweep.grid(["dbta", "ibta", "aata"], ["static", "spiking"], [6, 12], [1, 2], robots=9)
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_an_interrupted_sweep_restarted_finishes_every_cell_exactly_once(tmp_path):
+    out = tmp_path / "results.csv"
+    cells = small_grid()
+
+    def stop_after_5(k, n, row):
+        if k == 5:
+            raise Interrupt()
+
+    with pytest.raises(Interrupt):
+        sweep.sweep(cells, out, jobs=2, on_row=stop_after_5)
+    first = sweep.read(out)
+    assert 5 <= len(first) < len(cells)
+    with open(out, "a") as f:  # a row half-written when the sweep was killed
+        f.write("chaos,dbta,static,6,9,")
+    ran, skipped = sweep.sweep(cells, out, jobs=2)
+    assert skipped == len(first) and ran == len(cells) - len(first)
+    rows = sweep.read(out)
+    keys = [tuple(str(r[k]) for k in sweep.KEY) for r in rows]
+    assert sorted(keys) == sorted(c.key() for c in cells)  # every cell, exactly once
+    assert all(r["makespan_s"] > 0 and r["unallocated"] == 0 for r in rows)
+    again = sweep.sweep(cells, out, jobs=2)
+    assert again == (0, len(cells))
+    with open(out) as f:
+        assert next(csv.reader(f)) == list(sweep.COLUMNS)
+
+
+def test_a_cell_is_the_same_run_as_mrta_run(tmp_path):
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    cell = sweep.Cell("chaos", "dbta", "continuous", 8, 9, 3)
+    row = sweep.run_cell(cell)
+    sc = load("scenarios/paper-continuous.toml").with_overrides(strategy="dbta", tasks=8, robots=9, seed=3)
+    s = launch(sc, RunOptions(out=tmp_path / "r", transport="inproc"))
+    for m in ("makespan_s", "convergence_s", "radio_on_s", "conflicts", "rounds"):
+        assert row[m] == s[m]
+
+
+def test_figures_from_a_sweep_table(tmp_path):
+    out = tmp_path / "results.csv"
+    sweep.sweep(small_grid() + sweep.grid(["dbta2", "dbta3", "ibta"], ["continuous"], [12], [1, 2], robots=10),
+                out, jobs=2)
+    res = CliRunner().invoke(app, ["figures", str(out), "-o", str(tmp_path / "fig")])
+    assert res.exit_code == 0, res.output
+    names = sorted(p.name for p in (tmp_path / "fig").iterdir())
+    assert names == sorted(f"{n}.{e}" for n in ("makespan", "convergence", "radio_on", "bids") for e in ("png", "svg"))
+    for p in (tmp_path / "fig").iterdir():
+        data = p.read_bytes()
+        assert len(data) > 5000
+        assert data.startswith(b"\x89PNG") if p.suffix == ".png" else b"<svg" in data[:2000]
+    assert CliRunner().invoke(app, ["figures", str(tmp_path / "missing.csv")]).exit_code == 2
