@@ -253,6 +253,24 @@ def figures(
 
 
 @app.command()
+def report(
+    log_file: Path = typer.Argument(..., help="A run's MCAP log."),
+    out: Path = typer.Option(Path("report.html"), "--out", "-o", help="HTML file to write."),
+) -> None:
+    """One self-contained HTML page: topology, timeline, allocation map, metrics."""
+    from analysis import report as report_mod
+
+    if not log_file.is_file():
+        typer.echo(f"error: {log_file}: no such file", err=True)
+        raise typer.Exit(2)
+    try:
+        typer.echo(str(report_mod.write(log_file, out)))
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+
+
+@app.command()
 def bench(
     scenario: Path = typer.Argument(DEMO),
     robots: Optional[int] = typer.Option(None, "--robots"),

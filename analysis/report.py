@@ -1,0 +1,211 @@
+"""``mrta report``: one self-contained HTML page about a run, from its log alone.
+
+- the topology: robots, their radio and interference ranges, and who heard whom (line width
+  grows with the number of frames decoded over the link);
+- a timeline per robot and round, like Cooja's timeline window: radio on (listening), TX, RX
+  (decoded), collisions;
+- for allocation runs, the task map with each robot's route;
+- the metrics table (recomputed from the log by the replay verifier) and the per-round table.
+Plots are inline SVG; the page needs no network access and no script.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import json
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from node.radio import Rx  # noqa: E402
+from node.wire import TX, decode_air, decode_json, decode_rx  # noqa: E402
+
+from . import replay  # noqa: E402
+from .log import Log  # noqa: E402
+
+MAX_TIMELINE_ROUNDS = 4
+
+
+def _svg(fig) -> str:
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg", bbox_inches="tight")
+    plt.close(fig)
+    text = buf.getvalue()
+    return text[text.index("<svg"):]
+
+
+def _topology(sc, pos, heard: Counter) -> str:
+    fig, ax = plt.subplots(figsize=(7, 6))
+    r, ri = sc.radio.range_m, sc.radio.interference_range_m
+    top = max(heard.values(), default=1)
+    for (rx, tx), n in heard.items():
+        if rx in pos and tx in pos:
+            (x0, y0), (x1, y1) = pos[tx], pos[rx]
+            ax.annotate("", (x1, y1), (x0, y0), arrowprops=dict(arrowstyle="-|>", color="tab:blue",
+                                                                 alpha=0.25 + 0.6 * n / top, lw=0.5 + 2.5 * n / top,
+                                                                 shrinkA=6, shrinkB=6))
+    for k, (x, y) in sorted(pos.items()):
+        if sc.radio.model == "udg":
+            ax.add_patch(Circle((x, y), r, fill=False, color="tab:green", alpha=0.15))
+            ax.add_patch(Circle((x, y), ri, fill=False, color="tab:red", alpha=0.08, ls="--"))
+        ax.plot(x, y, "o", color="black", ms=6)
+        ax.annotate(str(k), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"who heard whom ({sc.radio.model}: range {r:g} m, interference {ri:g} m)", fontsize=10)
+    ax.grid(alpha=0.2)
+    return _svg(fig)
+
+
+def _timeline(sc, rounds: list[int], tx_ticks, rx_by_node, n: int) -> str:
+    cfg = sc.chaos
+    fig, axes = plt.subplots(1, len(rounds), figsize=(4.2 * len(rounds), 0.28 * n + 1.4), squeeze=False, sharey=True)
+    colors = {"on": "#cccccc", "tx": "tab:blue", "rx": "tab:green", "coll": "tab:red"}
+    for ax, r in zip(axes[0], rounds):
+        start = cfg.round_start_tick(r)
+        end = start
+        for k in range(n):
+            spans = defaultdict(list)
+            for t, kind in rx_by_node.get(k, {}).get(r, []):
+                spans["on"].append((t - start, 1))
+                if kind == Rx.RX:
+                    spans["rx"].append((t - start + 0.2, 0.6))
+                elif kind == Rx.COLLISION:
+                    spans["coll"].append((t - start + 0.2, 0.6))
+                end = max(end, t + 1)
+            for t in tx_ticks.get(k, {}).get(r, []):
+                spans["tx"].append((t - start, 1))
+                end = max(end, t + 1)
+            for what in ("on", "tx", "rx", "coll"):
+                if spans[what]:
+                    h = 0.7 if what in ("on", "tx") else 0.35
+                    ax.broken_barh(spans[what], (k - h / 2, h), color=colors[what])
+        ax.set_xlim(0, max(end - start, 10))
+        ax.set_title(f"round {r}", fontsize=9)
+        ax.set_xlabel(f"slot (ticks of {cfg.slot_us} us)")
+    axes[0][0].set_ylabel("robot")
+    axes[0][0].set_yticks(range(n))
+    axes[0][0].invert_yaxis()
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colors.values()]
+    fig.legend(handles, ["radio on (listening)", "TX", "RX (decoded)", "collision"], loc="lower center",
+               ncol=4, bbox_to_anchor=(0.5, -0.02), fontsize=8)
+    return _svg(fig)
+
+
+def _routes(sc, pos, results) -> str:
+    tasks = {t.id: t for t in sc.task_list()}
+    fig, ax = plt.subplots(figsize=(7, 6.5))
+    ax.scatter([t.x_m for t in tasks.values()], [t.y_m for t in tasks.values()], s=10, color="grey", zorder=1,
+               label="task")
+    cmap = plt.get_cmap("tab20")
+    for k in sorted(results):
+        q = [t for t, _s, _f in results[k].get("queue", [])]
+        if not q or k not in pos:
+            continue
+        xs = [pos[k][0]] + [tasks[t].x_m for t in q]
+        ys = [pos[k][1]] + [tasks[t].y_m for t in q]
+        ax.plot(xs, ys, "-", lw=1, color=cmap(k % 20), alpha=0.8)
+    ax.plot([p[0] for p in pos.values()], [p[1] for p in pos.values()], "k^", ms=5, label="robot start")
+    ax.set_aspect("equal")
+    ax.set_title("allocation: each robot's route through its queue", fontsize=10)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    return _svg(fig)
+
+
+def _table(rows: list[tuple[str, str]]) -> str:
+    return "<table>" + "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows) + "</table>"
+
+
+def build(path: str | Path) -> str:
+    log = Log.read(path)
+    v = replay.verify(path)
+    sc = replay.scenario_of(log)
+    round_of = sc.chaos.round_of
+    pos: dict[int, tuple[float, float]] = {}
+    tx_ticks: dict[int, dict[int, list[int]]] = defaultdict(lambda: defaultdict(list))
+    rx_by_node: dict[int, dict[int, list]] = defaultdict(lambda: defaultdict(list))
+    heard: Counter = Counter()
+    results: dict[int, dict] = {}
+    for m in log.messages:
+        try:
+            if m.topic == "air":
+                rec = decode_air(m.data)
+                pos.setdefault(rec.node, (rec.x_m, rec.y_m))
+                if rec.action == TX:
+                    tx_ticks[rec.node][round_of(rec.tick)].append(rec.tick)
+            elif m.topic == "rx":
+                node, entries = decode_rx(m.data)
+                for t, kind, senders in entries:
+                    rx_by_node[node][round_of(t)].append((t, kind))
+                    if kind == Rx.RX:
+                        for s in senders:
+                            heard[(node, s)] += 1
+            elif m.topic == "result":
+                r = decode_json(m.data)
+                results[int(r["node"])] = r
+        except Exception:  # a damaged record is the verifier's business; the page shows the rest
+            continue
+    s = v.recomputed
+    active = sorted({r for d in tx_ticks.values() for r in d})
+    rounds = active[:MAX_TIMELINE_ROUNDS]
+    meta = log.metadata.get("run", {})
+    metrics = [("scenario", f"{sc.name} ({meta.get('scenario_source', '')})"), ("robots", str(sc.n)),
+               ("seed", str(sc.seed)), ("transport", meta.get("transport", "?")),
+               ("rounds", str(s.get("rounds"))), ("active ticks", str(s.get("active_ticks"))),
+               ("radio-on s (all robots)", f"{s.get('radio_on_s', 0):.3f}"), ("energy mJ", f"{s.get('energy_mj', 0):.1f}"),
+               ("frames sent", str(sum(x["frames_sent"] for x in s["per_round"]))),
+               ("collisions", str(sum(x["collisions"] for x in s["per_round"]))),
+               ("captures", str(sum(x["captures"] for x in s["per_round"]))),
+               ("replay verification", f"{v.receptions} receptions, {len(v.mismatches)} mismatches"
+                + (f", log truncated ({v.truncated})" if v.truncated else ""))]
+    if "makespan_s" in s:
+        metrics[1:1] = [("strategy", f"{s['strategy']} ({s['layout']}, {s['rule']})"), ("pattern", s["pattern"]),
+                        ("tasks allocated / total", f"{s['tasks_allocated']}/{s['tasks_total']}"),
+                        ("makespan s", f"{s['makespan_s']:.1f}"),
+                        ("convergence s", f"{s['convergence_s']:.2f}" if s["convergence_s"] is not None else "-"),
+                        ("conflicts / unallocated", f"{s['conflicts']} / {s['unallocated']}")]
+    per_round = "".join(
+        f"<tr><td>{x['round']}</td><td>{x['nodes_complete']}/{len(x['completion_slots'])}</td>"
+        f"<td>{x['last_completion_slot'] if x['last_completion_slot'] is not None else '-'}</td>"
+        f"<td>{x['ticks_active']}</td><td>{sum(x['radio_on_s'].values()):.3f}</td><td>{x['frames_sent']}</td>"
+        f"<td>{x['collisions']}</td><td>{x['captures']}</td><td>{x.get('tasks_allocated', '')}</td>"
+        f"<td>{'yes' if x['agree'] else 'no'}</td></tr>" for x in s["per_round"])
+    parts = [
+        "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>mrta report: {html.escape(sc.name)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1400px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}"
+        "th{background:#f3f3f3;text-align:left}section{margin-bottom:2.5em}svg{max-width:100%;height:auto}</style>",
+        "</head><body>",
+        f"<h1>Run report: {html.escape(sc.name)}</h1>",
+        f"<p>{html.escape(str(log.path))}: {v.records} messages.</p>",
+        "<section><h2>Metrics</h2>", _table(metrics), "</section>",
+        "<section><h2>Topology</h2>", _topology(sc, pos, heard), "</section>",
+    ]
+    if rounds:
+        parts += [f"<section><h2>Timeline (rounds {', '.join(map(str, rounds))})</h2>",
+                  _timeline(sc, rounds, tx_ticks, rx_by_node, sc.n), "</section>"]
+    if "makespan_s" in s:
+        parts += ["<section><h2>Allocation</h2>", _routes(sc, pos, results), "</section>"]
+    parts += ["<section><h2>Rounds</h2><table><tr><th>round</th><th>complete</th><th>last completion slot</th>"
+              "<th>active ticks</th><th>radio-on s</th><th>frames</th><th>collisions</th><th>captures</th>"
+              "<th>tasks allocated</th><th>agree</th></tr>", per_round, "</table></section>",
+              f"<script type='application/json' id='summary'>{html.escape(json.dumps(s))}</script>",
+              "</body></html>"]
+    return "\n".join(parts)
+
+
+def write(path: str | Path, out: str | Path) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(build(path))
+    return out
