@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 
@@ -33,7 +34,9 @@ def test_report_holds_every_part_and_needs_no_network(alloc_run, tmp_path):
                  "makespan s", "0 mismatches"):
         assert part in page
     assert page.count("<svg") >= 3
-    assert "http://" not in page.replace("http://www.w3.org", "") and "https://" not in page  # self-contained
+    # self-contained: nothing to fetch (XML namespace names in the SVG are identifiers, not links)
+    assert not re.search(r"""(src|href|url)\s*[=(]\s*["']?(https?:|//)""", page)
+    assert "<link" not in page and "<img" not in page
     assert CliRunner().invoke(app, ["report", str(tmp_path / "nope.mcap")]).exit_code == 2
 
 
