@@ -270,6 +270,21 @@ def report(
         raise typer.Exit(2)
 
 
+@app.command("export-foxglove")
+def export_foxglove(
+    log_file: Path = typer.Argument(..., help="A run's MCAP log."),
+    out: Path = typer.Argument(..., help="MCAP file to write (JSON channels)."),
+) -> None:
+    """The same run with JSON + JSON Schema channels that Foxglove displays."""
+    from analysis import foxglove
+
+    if not log_file.is_file():
+        typer.echo(f"error: {log_file}: no such file", err=True)
+        raise typer.Exit(2)
+    counts = foxglove.export(log_file, out)
+    typer.echo(f"wrote {out}: " + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
+
+
 @app.command()
 def bench(
     scenario: Path = typer.Argument(DEMO),

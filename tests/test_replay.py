@@ -129,3 +129,31 @@ def test_publish_puts_the_recorded_traffic_back_in_time_order(tmp_path):
         sub.undeclare()
     assert [d for _, d in got] == [m.data for m in ordered]
     assert [k for k, _ in got] == [f"mrta/replayed/{m.topic}/{m.node}" for m in ordered]
+
+
+def test_export_foxglove_gives_json_channels_with_schemas(tmp_path):
+    import json
+
+    from mcap.reader import make_reader
+
+    good = run(tmp_path, "f", path="scenarios/line.toml")
+    out = tmp_path / "fox.mcap"
+    res = CliRunner().invoke(app, ["export-foxglove", str(good), str(out)])
+    assert res.exit_code == 0, res.output
+    log = Log.read(good)
+    n_air = sum(1 for m in log.messages if m.topic == "air")
+    n_rx = sum(len(decode_rx(m.data)[1]) for m in log.messages if m.topic == "rx")
+    seen = {"air": 0, "rx": 0, "event": 0, "result": 0}
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, msg in reader.iter_messages():
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            obj = json.loads(msg.data)
+            topic = channel.topic.split("/")[1]
+            seen[topic] += 1
+            if topic == "rx":
+                assert obj["kind"] in ("silence", "rx", "collision", "lost")
+                assert msg.log_time == obj["tick"] * 4000 * 1000
+            if topic == "air" and obj["action"] == "tx":
+                assert len(bytes.fromhex(obj["frame_hex"])) == obj["frame_bytes"] > 0
+    assert seen["air"] == n_air and seen["rx"] == n_rx and seen["result"] == 8 and seen["event"] > 0
