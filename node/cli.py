@@ -293,10 +293,22 @@ def bench(
     out: Path = typer.Option(Path("out/bench"), "--out"),
     transport: list[str] = typer.Option(["zenoh", "inproc"], "--transport"),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON too."),
+    replay_log: Optional[Path] = typer.Option(None, "--replay", help="Instead: replay verification speed on this log."),
 ) -> None:
     """Performance figures: active ticks/s, whole-run wall time, start-up, per transport."""
     from rich.console import Console
     from rich.table import Table
+
+    if replay_log is not None:
+        from analysis.replay import verify
+
+        runs = [verify(replay_log) for _ in range(repeat)]
+        best = min(runs, key=lambda v: v.seconds)
+        Console().print(f"replay --verify of {replay_log}: {best.records} messages + {best.receptions} receptions; "
+                        f"best of {repeat}: {best.seconds:.3f} s = {best.records / best.seconds:,.0f} messages/s, "
+                        f"{(best.records + best.receptions) / best.seconds:,.0f} records/s "
+                        f"(all: {', '.join(f'{v.seconds:.3f}' for v in runs)} s); ok={best.ok}")
+        return
 
     from .bench import run_bench
 

@@ -26,7 +26,7 @@ Rules (DESIGN.md section 3; CC2420 / IEEE 802.15.4 figures):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from functools import lru_cache
 from typing import NamedTuple, Sequence
@@ -72,6 +72,14 @@ class RadioModel:
     shadowing_sigma_db: float = 0.0
     ci_loss_per_extra_tx: float = 0.0
     loss_prob: float = 0.0
+    # the model is a key of the link cache, looked up for every sender of every tick: hash once
+    _hash: int = field(default=0, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_hash", hash(tuple(getattr(self, f.name) for f in fields(self) if f.compare)))
+
+    def __hash__(self) -> int:
+        return self._hash
 
 
 class Tx(NamedTuple):
