@@ -192,6 +192,50 @@ def _int_range(text: str, what: str) -> list[int]:
         raise typer.Exit(2)
 
 
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
+                               "help_option_names": []})
+def router(ctx: typer.Context) -> None:
+    """A Zenoh router in this process, from a broker-configs file. See `mrta router --help`."""
+    from .proc import main as proc_main
+
+    raise typer.Exit(proc_main(["router", *ctx.args]))
+
+
+@app.command()
+def compose(
+    robots: int = typer.Option(25, "--robots", help="Robot services to declare."),
+    scenario: str = typer.Option("scenarios/demo.toml", "--scenario", help="Scenario path inside the image."),
+    run_id: str = typer.Option("demo", "--run", help="Run id shared by the services."),
+    out: Path = typer.Option(Path("docker-compose.yml"), "--out", "-o", help="File to write ('-': stdout)."),
+) -> None:
+    """Write the docker-compose file for a robot count (the committed one is for the default)."""
+    from .deploy import compose_text
+
+    if robots < 1:
+        typer.echo(f"error: --robots: expected a positive integer, got {robots}", err=True)
+        raise typer.Exit(2)
+    text = compose_text(robots, scenario, run_id)
+    if str(out) == "-":
+        typer.echo(text, nl=False)
+    else:
+        out.write_text(text)
+        typer.echo(f"wrote {out} ({robots} robots)")
+
+
+@app.command("secure-config")
+def secure_config_cmd(
+    robots: int = typer.Option(25, "--robots"),
+    out_dir: Path = typer.Option(Path("broker-configs"), "--out-dir"),
+) -> None:
+    """Write broker-configs/secure.json5 (auth + access control) and secure-users.txt for N robots."""
+    from .deploy import secure_text, secure_users
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "secure.json5").write_text(secure_text(robots))
+    (out_dir / "secure-users.txt").write_text(secure_users(robots))
+    typer.echo(f"wrote {out_dir / 'secure.json5'} and {out_dir / 'secure-users.txt'} ({robots} robots)")
+
+
 @app.command()
 def sweep(
     out: Path = typer.Option(Path("out/sweep.csv"), "--out", "-o", help="CSV table to append to (resumable)."),

@@ -7,7 +7,7 @@ import sys
 
 
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] in ("node", "record"):
+    if len(sys.argv) > 1 and sys.argv[1] in ("node", "record", "router"):
         from .proc import main as proc_main
 
         sys.exit(proc_main(sys.argv[1:]))

@@ -64,6 +64,7 @@ class RunOptions:
     run_id: str | None = None
     router_config: Path | None = None
     listen: str | None = None  # the embedded router's endpoint (default: a free loopback port)
+    users: Path | None = None  # user:password file: robot k logs in as robot<k>, the recorder as recorder
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed
     robot_mode: str = "client"  # zenoh mode of robot processes: client (via the router) or peer
     start_timeout_s: float = 120.0
@@ -87,6 +88,15 @@ def _take_result(payload: bytes, results: dict[int, dict], n: int) -> None:
         results[node] = r
     elif r is not None:
         log.warning("ignored a result without a valid node and rounds")
+
+
+def _read_users(path: Path) -> dict[str, str]:
+    users = {}
+    for line in Path(path).read_text().splitlines():
+        if ":" in line and not line.lstrip().startswith("#"):
+            user, _, password = line.strip().partition(":")
+            users[user] = password
+    return users
 
 
 def free_port() -> int:
@@ -211,6 +221,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     endpoint = opts.listen or f"tcp/127.0.0.1:{free_port()}"
     router_file = opts.router_config or (BROKER_CONFIGS / "embedded.json5")
     conf = make_config("router", listen=[endpoint], file=router_file if router_file.exists() else None)
+    if opts.users:  # the router checks logins against the same file
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(opts.users)))
     prog = Progress(scenario.chaos.rounds, scenario.n, tasks=_n_tasks(scenario))
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
@@ -231,9 +243,14 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
         try:
             f = open(logs / "recorder.log", "wb")
             files.append(f)
+            creds = _read_users(opts.users) if opts.users else {}
+
+            def login(user: str) -> list[str]:
+                return ["--user", user, "--password", creds[user]] if user in creds else []
+
             recorder = subprocess.Popen(
                 py + ["record"] + _child_args(scenario_path, scenario)
-                + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")],
+                + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")] + login("recorder"),
                 stdout=f, stderr=subprocess.STDOUT, env=env)
             for k in range(scenario.n):
                 f = open(logs / f"robot-{k}.log", "wb")
@@ -241,7 +258,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 procs[k] = subprocess.Popen(
                     py + ["node", "--id", str(k)] + _child_args(scenario_path, scenario)
                     + ["--run", run_id, "--connect", endpoint, "--mode", opts.robot_mode,
-                       "--start-timeout", str(opts.start_timeout_s)],
+                       "--start-timeout", str(opts.start_timeout_s)] + login(f"robot{k}"),
                     stdout=f, stderr=subprocess.STDOUT, env=env)
             deadline = time.monotonic() + opts.start_timeout_s + opts.finish_timeout_s
             last_ui = 0.0

@@ -49,7 +49,8 @@ class StartTimeout(RuntimeError):
 
 
 def make_config(mode: str, connect: list[str] | tuple = (), listen: list[str] | tuple = (),
-                file: str | Path | None = None, connect_timeout_ms: int | None = None) -> zenoh.Config:
+                file: str | Path | None = None, connect_timeout_ms: int | None = None,
+                user: str | None = None, password: str | None = None) -> zenoh.Config:
     """One place builds every Zenoh config: a broker-configs file (optional) plus overrides.
 
     ``connect_timeout_ms`` makes opening the session keep retrying the endpoints that long
@@ -60,6 +61,9 @@ def make_config(mode: str, connect: list[str] | tuple = (), listen: list[str] | 
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if connect_timeout_ms is not None:
         conf.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_ms)))
+    if user is not None:  # user/password authentication against a secured router
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
