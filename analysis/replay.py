@@ -28,7 +28,7 @@ from . import summary as summary_mod
 from .log import Log
 
 # summary fields that describe the execution rather than the run's outcome
-NOT_REPLAYABLE = {"wall_s", "timing", "run_id", "exit_codes", "recorder_exit_code", "transport", "dead"}
+NOT_REPLAYABLE = {"wall_s", "timing", "run_id", "exit_codes", "recorder_exit_code", "transport", "dead", "realtime"}
 
 
 @dataclass

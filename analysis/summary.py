@@ -92,6 +92,8 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
     }
     if alloc_run:
         out.update(allocation_metrics(scenario, results, rounds))
+    if any("realtime" in results[k] for k in survivors):
+        out["realtime"] = {str(k): results[k]["realtime"] for k in survivors if "realtime" in results[k]}
     out.update(extra or {})
     return out
 

@@ -338,6 +338,7 @@ def bench(
     transport: list[str] = typer.Option(["zenoh", "inproc"], "--transport"),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON too."),
     replay_log: Optional[Path] = typer.Option(None, "--replay", help="Instead: replay verification speed on this log."),
+    realtime: bool = typer.Option(False, "--realtime", help="Instead: how closely --realtime robots keep wall time."),
 ) -> None:
     """Performance figures: active ticks/s, whole-run wall time, start-up, per transport."""
     from rich.console import Console
@@ -357,6 +358,19 @@ def bench(
     from .bench import run_bench
 
     sc = _scenario(scenario, robots, None)
+    if realtime:
+        from .launcher import RunOptions, launch
+
+        for i in range(repeat):
+            s = launch(sc, RunOptions(out=out / f"realtime-{i}", transport="zenoh", realtime=True))
+            rt = s.get("realtime", {}).values()
+            Console().print(
+                f"realtime run {i}: {sc.n} robots, {s['virtual_s']:.2f} virtual s in {s['wall_s']:.2f} wall s "
+                f"(start-up {s['timing']['startup_s']} s); ticks paced {sum(r['ticks'] for r in rt)}, overruns "
+                f"{sum(r['overruns'] for r in rt)} (late by more than {max(r['tolerance_ms'] for r in rt)} ms), "
+                f"worst lag {max(r['max_lag_ms'] for r in rt):.1f} ms, mean lag "
+                f"{sum(r['mean_lag_ms'] for r in rt) / max(1, len(rt)):.2f} ms")
+        return
     rows = run_bench(sc, transports=transport, repeat=repeat, out=out)
     table = Table(title=f"mrta bench: {sc.name}, {sc.n} robots, {sc.chaos.rounds} rounds, {repeat} runs each")
     for h in ["transport", "active ticks/s (median)", "whole run wall s (median)", "start-up s (median)",

@@ -65,6 +65,7 @@ class RunOptions:
     router_config: Path | None = None
     listen: str | None = None  # the embedded router's endpoint (default: a free loopback port)
     users: Path | None = None  # user:password file: robot k logs in as robot<k>, the recorder as recorder
+    realtime: bool = False  # robots pace ticks to the wall clock (and drive: cmd/pose topics)
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed
     robot_mode: str = "client"  # zenoh mode of robot processes: client (via the router) or peer
     start_timeout_s: float = 120.0
@@ -258,7 +259,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 procs[k] = subprocess.Popen(
                     py + ["node", "--id", str(k)] + _child_args(scenario_path, scenario)
                     + ["--run", run_id, "--connect", endpoint, "--mode", opts.robot_mode,
-                       "--start-timeout", str(opts.start_timeout_s)] + login(f"robot{k}"),
+                       "--start-timeout", str(opts.start_timeout_s)] + login(f"robot{k}")
+                    + (["--realtime"] if opts.realtime else []),
                     stdout=f, stderr=subprocess.STDOUT, env=env)
             deadline = time.monotonic() + opts.start_timeout_s + opts.finish_timeout_s
             last_ui = 0.0

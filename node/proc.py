@@ -50,6 +50,9 @@ def parser() -> argparse.ArgumentParser:
     _common(n)
     n.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for every participant")
     n.add_argument("--stall-timeout", type=float, default=120.0, help="seconds without any message before giving up")
+    n.add_argument("--realtime", action="store_true",
+                   help="pace ticks to the wall clock; drive a real robot: goals out on cmd/<id>, poses in on pose/<id>")
+    n.add_argument("--arrive-m", type=float, default=1.0, help="with --realtime: a task is reached within this distance")
     r = sub.add_parser("record", help="the recorder process: every message of a run into one MCAP file")
     _common(r)
     r.add_argument("--out", required=True, help="MCAP file to write")
@@ -96,7 +99,8 @@ def main(argv: list[str]) -> int:
         return run_robot(sc, args.id, run_id, make_config(args.mode, connect=args.connect, file=args.config,
                                    connect_timeout_ms=int(args.connect_timeout * 1000),
                                    user=args.user, password=args.password),
-                         start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout)
+                         start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout,
+                         realtime=args.realtime, arrive_m=args.arrive_m)
     logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
     return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config,
                                    connect_timeout_ms=int(args.connect_timeout * 1000),

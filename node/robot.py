@@ -47,6 +47,8 @@ class Robot:
         self._rx_sent = 0
         self.result_sent = False
         self.progressed = False
+        self.hold_result = False  # realtime: the result waits until the robot has driven its queue
+        self.extra_result: dict = {}
 
     # --- input ------------------------------------------------------------------------------
     def receive_air(self, sender: int, data: bytes) -> None:
@@ -98,7 +100,7 @@ class Robot:
             self._rx_sent += len(pending)
             pending.clear()
         out.extend(("event", encode_json(e)) for e in events)
-        if shim.done and not self.result_sent:
+        if shim.done and not self.result_sent and not self.hold_result:
             out.append(("result", encode_json(self.result())))
             self.result_sent = True
         return out
@@ -110,6 +112,6 @@ class Robot:
             stats = s.__dict__ if s else {}
             rounds.append({**r, **stats})
         extra = self.app.summary() if hasattr(self.app, "summary") else {}
-        return {"node": self.id, "rounds": rounds, "malformed": self.malformed, **extra,
+        return {"node": self.id, "rounds": rounds, "malformed": self.malformed, **extra, **self.extra_result,
                 "neighbours": self.neighbours, "lost_neighbours": {str(k): v for k, v in self.lost.items()},
                 "end_tick": self.shim.end_tick, "rx_entries": self._rx_sent}

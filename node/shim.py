@@ -73,6 +73,8 @@ class RadioShim:
         self._act: Action | None = None
         self._until = 0
         self._out: list[AirRecord] = []
+        self.pace: Callable[[int], None] | None = None  # realtime: hold each tick until its wall time
+        self.pace_pending = False  # step() returned to let the transport publish before pacing
 
     # --- input -------------------------------------------------------------------------------
     def offer(self, rec: AirRecord) -> str | None:
@@ -132,6 +134,14 @@ class RadioShim:
                         self.done = True
                         progressed = True
                     return progressed
+                if self.pace is not None:
+                    if self._out and not self.pace_pending:
+                        # publish what is decided before waiting for the wall clock: a neighbour
+                        # may need this node's records to get on (an OFF record most of all)
+                        self.pace_pending = True
+                        return progressed
+                    self.pace_pending = False
+                    self.pace(self.tick)
                 a = self.protocol.on_tick(self.tick)
                 until = min(max(a.until, self.tick + 1), self.end_tick)
                 if a.kind == TX:

@@ -37,10 +37,11 @@ import zenoh
 
 from ..robot import Robot
 from ..scenario import Scenario
+from ..wire import Malformed, decode_json, encode_json
 
 log = logging.getLogger(__name__)
 
-AIR, ALIVE, GONE, ACK, MSG = range(5)
+AIR, ALIVE, GONE, ACK, MSG, POSE = range(6)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
 
 
@@ -146,8 +147,13 @@ class _Inbox:
 
 
 def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
-              start_timeout_s: float = 120.0, stall_timeout_s: float = 120.0) -> int:
-    """Body of ``mrta node``: one robot on the bus until the run ends. Returns an exit code."""
+              start_timeout_s: float = 120.0, stall_timeout_s: float = 120.0,
+              realtime: bool = False, arrive_m: float = 1.0) -> int:
+    """Body of ``mrta node``: one robot on the bus until the run ends. Returns an exit code.
+
+    ``realtime``: ticks paced to the wall clock; with an allocation strategy, the queue goes out
+    as motion goals on ``cmd/<id>`` and poses come in on ``pose/<id>`` (see :mod:`node.realtime`);
+    the robot stays until it has reached every task of its queue."""
     robot = Robot(scenario, node)
     prefix = f"mrta/{run_id}"
     inbox = _Inbox()
@@ -168,9 +174,22 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         # the CPU per tick and doubled the tick rate at 25 robots on 2 cores (mrta bench).
         pubs = {t: session.declare_publisher(f"{prefix}/{t}/{node}", congestion_control=zenoh.CongestionControl.BLOCK)
                 for t in ROBOT_TOPICS}
+        pacer = real = None
+        if realtime:
+            from ..realtime import Pacer, RealExecutor
+
+            pacer = Pacer(scenario.tick_us)
+            robot.shim.pace = pacer
+            if hasattr(robot.app, "exec"):
+                cmd = session.declare_publisher(f"{prefix}/cmd/{node}", congestion_control=zenoh.CongestionControl.BLOCK)
+                real = RealExecutor(node, robot.app.exec.start, scenario.allocation.speed_mps, arrive_m,
+                                    lambda m: cmd.put(encode_json(m)))
+                robot.app.exec = real
+                subs.append(session.declare_subscriber(f"{prefix}/pose/{node}",
+                                                       lambda s: inbox.control((POSE, s.payload.to_bytes(), None))))
         token = session.liveliness().declare_token(_alive_key(prefix, f"robot/{node}"))
         recorder_key = _alive_key(prefix, "recorder")
-        state = {"acked": False, "recorder": True}
+        state = {"acked": False, "recorder": True, "bad_poses": 0}
 
         def handle(item) -> None:
             kind, a, b = item
@@ -184,6 +203,12 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     state["recorder"] = False
             elif kind == ACK:
                 state["acked"] = True
+            elif kind == POSE and real is not None:
+                try:
+                    pose = decode_json(a)
+                    real.on_pose(float(pose["x_m"]), float(pose["y_m"]), pacer.now_us())
+                except (Malformed, KeyError, TypeError, ValueError):
+                    state["bad_poses"] += 1
 
         try:
             _wait_start(inbox, _expected_tokens(prefix, scenario.n), start_timeout_s, handle)
@@ -192,6 +217,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
             token.undeclare()
             return 3
         code = 0
+        if pacer is not None:
+            pacer.start()
         # The loop allocates no cycles; a collector walking every imported module from zenoh's
         # threads cost more than the protocol itself (profiled with py-spy). Freeze and pause it.
         gc.collect()
@@ -199,16 +226,27 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         gc.disable()
         shim = robot.shim
         while True:
+            if pacer is not None:
+                robot.hold_result = real is not None and not real.idle
+                robot.extra_result = {"realtime": {**pacer.stats(), "bad_poses": state["bad_poses"]}}
             for topic, data in robot.advance():
                 pubs[topic].put(data)
             if robot.done and robot.neighbours_finished() and (state["acked"] or not state["recorder"]):
                 break
-            if not items:
+            if not items and not shim.pace_pending:
                 if robot.done:
                     missing = {j for j in robot.neighbours if not shim.finished(j)}
                 else:
                     missing = {j for j in shim.live if shim.cover[j] <= shim.tick}
                 if not inbox.wait(missing, stall_timeout_s):
+                    if robot.hold_result:
+                        log.error("robot %d: no pose for %.0f s with %d tasks left to drive; giving up",
+                                  node, stall_timeout_s, len(real.queue))
+                        robot.hold_result = False
+                        for topic, data in robot.advance():
+                            pubs[topic].put(data)
+                        code = 5
+                        break
                     log.error("robot %d: nothing heard for %.0f s at tick %d (waiting for %s); giving up",
                               node, stall_timeout_s, shim.tick, sorted(missing))
                     code = 4
