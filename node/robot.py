@@ -47,6 +47,7 @@ class Robot:
         self._rx_sent = 0
         self.result_sent = False
         self.progressed = False
+        self.sent_air: list[tuple[int, bytes]] = []  # (tick, bytes) of every air record published
         self.hold_result = False  # realtime: the result waits until the robot has driven its queue
         self.extra_result: dict = {}
 
@@ -62,6 +63,10 @@ class Robot:
                 log.warning("robot %d dropped a malformed air record from %s: %s", self.id, sender, why)
                 self._events.append({"node": self.id, "tick": self.shim.tick, "kind": "malformed",
                                      "round": None, "sender": sender, "why": why})
+
+    def history(self, from_tick: int) -> list[bytes]:
+        """The air records this robot published from ``from_tick`` on (for a neighbour's gap)."""
+        return [d for t, d in list(self.sent_air) if t >= from_tick]
 
     def peer_gone(self, j: int) -> None:
         """Neighbour ``j``'s liveliness ended. If it had not finished, it crashed."""
@@ -90,7 +95,11 @@ class Robot:
     def advance(self) -> list[tuple[str, bytes]]:
         shim = self.shim
         self.progressed = shim.step()
-        out = [("air", encode_air(r)) for r in shim.drain()]
+        out = []
+        for r in shim.drain():
+            data = encode_air(r)
+            self.sent_air.append((r.tick, data))
+            out.append(("air", data))
         ended = bool(self.protocol.events)
         events = self._events + self.protocol.events
         self._events, self.protocol.events = [], []
@@ -114,4 +123,5 @@ class Robot:
         extra = self.app.summary() if hasattr(self.app, "summary") else {}
         return {"node": self.id, "rounds": rounds, "malformed": self.malformed, **extra, **self.extra_result,
                 "neighbours": self.neighbours, "lost_neighbours": {str(k): v for k, v in self.lost.items()},
-                "end_tick": self.shim.end_tick, "rx_entries": self._rx_sent}
+                "end_tick": self.shim.end_tick, "rx_entries": self._rx_sent,
+                "duplicates": self.shim.duplicates}

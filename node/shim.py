@@ -12,7 +12,9 @@ Rules (DESIGN.md section 3):
   transmits at most in its first tick (radio off between rounds, listening with nothing to send
   yet, or a transmission followed by the slots the node already knows it will only listen).
   Records produced before the transport next publishes are merged that way.
-- A node's records are contiguous: each starts where the previous one's horizon ended.
+- A node's records are contiguous: each starts where the previous one's horizon ended. One that
+  arrives early (a gap before it) is held until the gap is filled; the transport asks the sender
+  for the missing ones (see :attr:`RadioShim.gaps`); one already covered is a duplicate.
 - Reception is :func:`radio.resolve` of the records' transmissions, never of arrival order.
 - A neighbour that dies stops being waited for beyond the ticks its records already covered.
 - Radio-on time is every tick spent in TX or LISTEN.
@@ -30,6 +32,9 @@ from typing import Callable, NamedTuple, Protocol
 from . import radio
 from .radio import Outcome, RadioModel, Rx, Tx
 from .wire import HORIZON_END, LISTEN, OFF, TX, AirRecord
+
+
+MAX_AHEAD = 4096  # records held past a gap per neighbour before the excess counts as malformed
 
 
 class Action(NamedTuple):
@@ -75,6 +80,9 @@ class RadioShim:
         self._out: list[AirRecord] = []
         self.pace: Callable[[int], None] | None = None  # realtime: hold each tick until its wall time
         self.pace_pending = False  # step() returned to let the transport publish before pacing
+        self._ahead: dict[int, dict[int, AirRecord]] = {}  # neighbour -> records past a gap, by tick
+        self.gaps: dict[int, int] = {}  # neighbour -> first tick missing before records we hold
+        self.duplicates = 0
 
     # --- input -------------------------------------------------------------------------------
     def offer(self, rec: AirRecord) -> str | None:
@@ -85,12 +93,34 @@ class RadioShim:
             return f"node {j} is not in the interference range of node {self.node}"
         if j not in self.live:
             return None  # in flight when its crash was noticed: this node's view stops at the crash
-        if rec.tick != c:
-            return f"record of node {j} starts at tick {rec.tick}, expected {c}"
+        if rec.tick < c:
+            self.duplicates += 1  # already covered (a history reply overlapping live records)
+            return None
+        if rec.tick > c:
+            # a record ahead of the ones we hold: keep it until the gap is filled (records lost
+            # before a subscription had reached the publisher's router are fetched again)
+            ahead = self._ahead.setdefault(j, {})
+            if len(ahead) >= MAX_AHEAD:
+                return f"more than {MAX_AHEAD} records of node {j} ahead of tick {c}"
+            ahead[rec.tick] = rec
+            self.gaps[j] = c
+            return None
+        self._take(rec)
+        ahead = self._ahead.get(j)
+        while ahead and self.cover[j] in ahead:
+            self._take(ahead.pop(self.cover[j]))
+        if not ahead:
+            self._ahead.pop(j, None)
+            self.gaps.pop(j, None)
+        else:
+            self.gaps[j] = self.cover[j]
+        return None
+
+    def _take(self, rec: AirRecord) -> None:
+        j = rec.node
         self.cover[j] = rec.horizon
         if rec.action == TX:
             self._txq[j].append((rec.tick, Tx(j, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame)))
-        return None
 
     def lost(self, j: int) -> None:
         """Neighbour ``j`` died: stop waiting for it past what it already covered."""

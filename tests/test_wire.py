@@ -201,15 +201,19 @@ def test_robot_counts_malformed_air_records_and_does_not_crash(line):
     assert r.malformed == 3
     r.receive_air(0, MALFORMED["TX oversize frame"])
     assert r.malformed == 4
-    r.receive_air(0, _air_from(line, 0, 5, 6))  # not contiguous: node 0's records start at tick 0
-    assert r.malformed == 5
+    r.receive_air(0, _air_from(line, 0, 5, 6))  # ahead of a gap: held, not taken, not malformed
+    assert r.malformed == 4 and r.shim.gaps == {0: 0}
     r.receive_air(7, _air_from(line, 7, 0, 1))  # node 7 is far outside node 1's interference range
-    assert r.malformed == 6
-    assert r.shim.cover[0] == 0, "no rejected record may advance what the shim holds"
+    assert r.malformed == 5
+    assert r.shim.cover[0] == 0, "no rejected or held record may advance what the shim holds"
 
-    # a good record is taken and counts nothing
+    # a good record is taken and counts nothing; the held one waits for the rest of the gap
     r.receive_air(0, _air_from(line, 0, 0, 3))
-    assert r.malformed == 6 and r.shim.cover[0] == 3
+    assert r.malformed == 5 and r.shim.cover[0] == 3 and r.shim.gaps == {0: 3}
+    r.receive_air(0, _air_from(line, 0, 3, 5))  # fills the gap: the held record follows at once
+    assert r.shim.cover[0] == 6 and r.shim.gaps == {}
+    r.receive_air(0, _air_from(line, 0, 3, 5))  # already covered: a duplicate, not malformed
+    assert r.malformed == 5 and r.shim.duplicates == 1
 
     # the robot still runs, and reports the problem once as an event and in its result
     out = r.advance()
@@ -218,10 +222,10 @@ def test_robot_counts_malformed_air_records_and_does_not_crash(line):
     assert len(malformed_events) == 1 and malformed_events[0]["sender"] == 0
     assert any(t == "air" for t, _ in out)
     r.receive_air(0, b"more junk")
-    assert r.malformed == 7
+    assert r.malformed == 6
     later = [json.loads(d) for t, d in r.advance() if t == "event"]
     assert not [e for e in later if e["kind"] == "malformed"]
-    assert r.result()["malformed"] == 7
+    assert r.result()["malformed"] == 6
 
 
 def test_a_robot_fed_garbage_between_good_records_still_finishes(line):

@@ -33,6 +33,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+import msgpack
 import zenoh
 
 from ..robot import Robot
@@ -41,7 +42,7 @@ from ..wire import Malformed, decode_json, encode_json
 
 log = logging.getLogger(__name__)
 
-AIR, ALIVE, GONE, ACK, MSG, POSE = range(6)
+AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY = range(7)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
 
 
@@ -166,6 +167,30 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     zenoh.handlers.Callback(lambda s, j=j: inbox.air(j, s.payload.to_bytes()), indirect=False))
                 for j in robot.neighbours]
         subs.append(session.declare_subscriber(f"{prefix}/ack/{node}", lambda s: inbox.control((ACK, None, None))))
+
+        def serve_history(query) -> None:  # a neighbour missed records (see RadioShim.gaps)
+            try:
+                start = int(query.parameters.get("from") or 0)
+            except ValueError:
+                start = 0
+            query.reply(f"{prefix}/history/{node}", msgpack.packb(robot.history(start)))
+
+        subs.append(session.declare_queryable(f"{prefix}/history/{node}", serve_history))
+        asked: dict[int, tuple[int, int]] = {}  # neighbour -> (gap start asked for, times)
+
+        def ask_history() -> None:
+            for j, start in list(robot.shim.gaps.items()):
+                prev, times = asked.get(j, (-1, 0))
+                if prev == start and times >= 20:
+                    continue
+                asked[j] = (start, times + 1 if prev == start else 1)
+                log.info("robot %d: records of robot %d missing from tick %d; asking for them", node, j, start)
+
+                def on_reply(reply, j=j) -> None:
+                    if reply.ok is not None:
+                        inbox.control((HISTORY, j, reply.ok.payload.to_bytes()))
+
+                session.get(f"{prefix}/history/{j}?from={start}", on_reply, timeout=10.0)
         subs.append(session.liveliness().declare_subscriber(
             f"{prefix}/alive/**",
             lambda s: inbox.control((ALIVE if s.kind == zenoh.SampleKind.PUT else GONE, str(s.key_expr), None)),
@@ -203,6 +228,14 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     state["recorder"] = False
             elif kind == ACK:
                 state["acked"] = True
+            elif kind == HISTORY:
+                try:
+                    records = msgpack.unpackb(b)
+                except Exception:
+                    records = []
+                for data in records if isinstance(records, list) else []:
+                    if isinstance(data, bytes):
+                        robot.receive_air(a, data)
             elif kind == POSE and real is not None:
                 try:
                     pose = decode_json(a)
@@ -253,6 +286,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     break
             while items:  # take everything already queued before stepping again
                 handle(items.popleft())
+            if robot.shim.gaps:
+                ask_history()
         gc.enable()
         token.undeclare()
         for s in subs:
