@@ -43,6 +43,8 @@ from ..wire import Malformed, decode_json, encode_json
 log = logging.getLogger(__name__)
 
 AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY = range(7)
+HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
+HISTORY_ASKS = 240  # at most this many asks for the same gap
 ROBOT_TOPICS = ("air", "rx", "event", "result")
 
 
@@ -181,7 +183,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         def ask_history() -> None:
             for j, start in list(robot.shim.gaps.items()):
                 prev, times = asked.get(j, (-1, 0))
-                if prev == start and times >= 20:
+                if prev == start and times >= HISTORY_ASKS:
                     continue
                 asked[j] = (start, times + 1 if prev == start else 1)
                 log.info("robot %d: records of robot %d missing from tick %d; asking for them", node, j, start)
@@ -271,7 +273,11 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     missing = {j for j in robot.neighbours if not shim.finished(j)}
                 else:
                     missing = {j for j in shim.live if shim.cover[j] <= shim.tick}
-                if not inbox.wait(missing, stall_timeout_s):
+                waited = 0.0
+                while robot.shim.gaps and not inbox.wait(missing, HISTORY_RETRY_S) and waited < stall_timeout_s:
+                    waited += HISTORY_RETRY_S  # the history query found no queryable yet: ask again
+                    ask_history()
+                if not items and not inbox.wait(missing, max(0.0, stall_timeout_s - waited)):
                     if robot.hold_result:
                         log.error("robot %d: no pose for %.0f s with %d tasks left to drive; giving up",
                                   node, stall_timeout_s, len(real.queue))
