@@ -114,6 +114,9 @@ def secure_config(robots: int, dictionary_file: str = "/configs/secure-users.txt
         _rule("robots-in-alive", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [f"{p}/alive/**"]),
         _rule("all-out-data", "egress", ["put", "declare_subscriber"], ["mrta/**"]),
         _rule("all-out-alive", "egress", ["liveliness_token", "declare_liveliness_subscriber"], ["mrta/**"]),
+        # records lost before a subscription had propagated are fetched from the sender's history
+        _rule("robots-in-history", "ingress", ["query"], [f"{p}/history/*"]),
+        _rule("all-out-history", "egress", ["query", "declare_queryable", "reply"], ["mrta/**"]),
         _rule("recorder-in", "ingress", ["declare_subscriber"], ["mrta/**"]),
         _rule("recorder-in-ack", "ingress", ["put"], [f"{p}/ack/*"]),
         _rule("recorder-in-token", "ingress", ["liveliness_token"], [f"{p}/alive/recorder"]),
@@ -123,14 +126,16 @@ def secure_config(robots: int, dictionary_file: str = "/configs/secure-users.txt
     policies = [{"rules": ["recorder-in", "recorder-in-ack", "recorder-in-token", "robots-in-alive", "all-out-data",
                            "all-out-alive"],
                  "subjects": ["recorder"]}]
-    shared = ["robots-in-listen", "robots-in-alive", "all-out-data", "all-out-alive"]
+    shared = ["robots-in-listen", "robots-in-alive", "all-out-data", "all-out-alive", "robots-in-history",
+              "all-out-history"]
     for k in range(robots):
         rules.append(_rule(f"robot{k}-own", "ingress", ["put"],
                            [f"{p}/{t}/{k}" for t in ("air", "rx", "event", "result")]))
         rules.append(_rule(f"robot{k}-token", "ingress", ["liveliness_token"], [f"{p}/alive/robot/{k}"]))
         rules.append(_rule(f"robot{k}-ack", "ingress", ["declare_subscriber"], [f"{p}/ack/{k}"]))
+        rules.append(_rule(f"robot{k}-history", "ingress", ["declare_queryable", "reply"], [f"{p}/history/{k}"]))
         subjects.append({"id": f"robot{k}", "usernames": [f"robot{k}"]})
-        policies.append({"rules": shared + [f"robot{k}-own", f"robot{k}-token", f"robot{k}-ack"],
+        policies.append({"rules": shared + [f"robot{k}-own", f"robot{k}-token", f"robot{k}-ack", f"robot{k}-history"],
                          "subjects": [f"robot{k}"]})
     return {
         "mode": "router",

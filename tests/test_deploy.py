@@ -112,3 +112,17 @@ def test_a_whole_run_through_the_secured_router_equals_inproc(tmp_path):
     i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
     assert z["dead"] == [] and z["per_round"] == i["per_round"]
     assert log.receptions(tmp_path / "z" / "run.mcap") == log.receptions(tmp_path / "i" / "run.mcap")
+
+
+def test_history_queries_pass_the_secured_router(secure_router):
+    # a robot asks a neighbour for records it missed; only the owner may answer for its key
+    ep = secure_router
+    with _client(ep, "robot3", "change-me-3") as r3, _client(ep, "robot4", "change-me-4") as r4:
+        q = r4.declare_queryable("mrta/acl/history/4", lambda query: query.reply("mrta/acl/history/4", b"records"))
+        got = []
+        for _ in range(50):
+            got = [r.ok.payload.to_bytes() for r in r3.get("mrta/acl/history/4", timeout=2.0) if r.ok is not None]
+            if got:
+                break
+        assert got == [b"records"]
+        q.undeclare()
