@@ -97,6 +97,7 @@ class Rx(IntEnum):
     RX = 1  # one frame decoded (possibly from several identical transmitters)
     COLLISION = 2  # differing frames, none strong enough to capture
     LOST = 3  # one frame present but not decodable (range, sensitivity, random loss)
+    BUSY = 4  # asynchronous traffic: locked onto a frame still on the air
 
 
 class Outcome(NamedTuple):

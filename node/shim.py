@@ -80,6 +80,13 @@ class RadioShim:
         self._out: list[AirRecord] = []
         self.pace: Callable[[int], None] | None = None  # realtime: hold each tick until its wall time
         self.pace_pending = False  # step() returned to let the transport publish before pacing
+        self.asynchronous = getattr(protocol, "asynchronous", False)  # CSMA: frames span ticks
+        if self.asynchronous:
+            from .asyncradio import AsyncReceiver
+
+            self._rx = AsyncReceiver(model, seed, node, pos)
+            self._frames: dict[int, list] = {j: [] for j in neighbours}  # neighbour -> AirFrames on air
+            self.cca_threshold_dbm = getattr(getattr(protocol, "cfg", None), "cca_threshold_dbm", -77.0)
         self._ahead: dict[int, dict[int, AirRecord]] = {}  # neighbour -> records past a gap, by tick
         self.gaps: dict[int, int] = {}  # neighbour -> first tick missing before records we hold
         self.duplicates = 0
@@ -120,7 +127,13 @@ class RadioShim:
         j = rec.node
         self.cover[j] = rec.horizon
         if rec.action == TX:
-            self._txq[j].append((rec.tick, Tx(j, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame)))
+            if self.asynchronous:
+                from .asyncradio import AirFrame, frame_ticks
+
+                end = rec.tick + frame_ticks(len(rec.frame), self.tick_us)
+                self._frames[j].append(AirFrame(j, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame, rec.tick, end))
+            else:
+                self._txq[j].append((rec.tick, Tx(j, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame)))
 
     def lost(self, j: int) -> None:
         """Neighbour ``j`` died: stop waiting for it past what it already covered."""
@@ -176,11 +189,14 @@ class RadioShim:
                 until = min(max(a.until, self.tick + 1), self.end_tick)
                 if a.kind == TX:
                     radio.check_frame(a.frame)
-                    if radio.airtime_us(len(a.frame)) > self.tick_us:
+                    if self.asynchronous:  # the frame occupies as many ticks as its airtime
+                        until = self.tick + max(1, -(-radio.airtime_us(len(a.frame)) // self.tick_us))
+                    elif radio.airtime_us(len(a.frame)) > self.tick_us:
                         raise radio.FrameTooLong(
                             f"a {len(a.frame)}-byte frame takes {radio.airtime_us(len(a.frame))} us on air, "
                             f"more than a {self.tick_us} us slot")
-                    until = self.tick + 1
+                    else:
+                        until = self.tick + 1
                 self._record(a.kind, a.frame if a.kind == TX else None, until)
                 self._act, self._until = a, until
                 progressed = True
@@ -191,13 +207,22 @@ class RadioShim:
                     if cover[j] <= t:
                         self.blocked_on = j
                         return progressed
-                txs = []
-                for q in self._txq.values():
-                    while q and q[0][0] < t:
-                        q.popleft()
-                    if q and q[0][0] == t:
-                        txs.append(q.popleft()[1])
-                out = radio.resolve(self.model, self.seed, t, self.node, self.pos, txs) if txs else radio.SILENCE
+                if self.asynchronous:
+                    active = []
+                    for frames in self._frames.values():
+                        while frames and frames[0].end <= t:
+                            frames.pop(0)
+                        active.extend(f for f in frames if f.start <= t)
+                    out = self._rx.step(t, active)
+                    self.protocol.on_channel(t, self._rx.busy(active, self.cca_threshold_dbm))
+                else:
+                    txs = []
+                    for q in self._txq.values():
+                        while q and q[0][0] < t:
+                            q.popleft()
+                        if q and q[0][0] == t:
+                            txs.append(q.popleft()[1])
+                    out = radio.resolve(self.model, self.seed, t, self.node, self.pos, txs) if txs else radio.SILENCE
                 s = self._bucket(t)
                 s.radio_on_us += self.tick_us
                 k = out.kind
@@ -208,19 +233,22 @@ class RadioShim:
                     s.collisions += 1
                 elif k == Rx.LOST:
                     s.lost += 1
-                else:
+                elif k == Rx.SILENCE:
                     s.silence += 1
-                self.rx_log.append((t, int(k), out.senders))
+                if not (self.asynchronous and k == Rx.SILENCE):  # (asynchronous: silence is implied)
+                    self.rx_log.append((t, int(k), out.senders))
                 self.protocol.on_reception(t, out)
                 self.tick = t + 1
                 if self.tick >= self._until:
                     self._act = None
             elif a.kind == TX:
                 s = self._bucket(t)
-                s.radio_on_us += self.tick_us
+                s.radio_on_us += self.tick_us * (self._until - t)
                 s.tx_us += radio.airtime_us(len(a.frame))
                 s.frames_sent += 1
-                self.tick = t + 1
+                if self.asynchronous:
+                    self._rx.transmitting()
+                self.tick = self._until
                 self._act = None
             else:
                 self.tick = self._until

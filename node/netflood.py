@@ -1,0 +1,219 @@
+"""netflood over CSMA, the asynchronous baseline, as a sans-I/O protocol on 320 us ticks.
+
+netflood (Contiki, core/net/rime/netflood.c) on top of ipolite and a CSMA MAC:
+- Header: originator, originator's sequence number, hops. A packet is dropped if it comes from
+  the last originator this node forwarded with a sequence number not newer than the last one;
+  otherwise it is handed to the application and, if hops < HOPS_MAX (16), forwarded with
+  hops + 1, and only then remembered. netflood remembers only the last, so a stale copy arriving
+  after another originator's packet is taken and forwarded again (part of why AT is slow).
+- Forwarding goes through ipolite: after interval/2 + random(interval/2); a queued copy is
+  cancelled when the same packet (originator and seqno) is heard meanwhile (dups = 1); ipolite
+  holds one packet, a new one replaces the one waiting. The originator sends at once.
+- CSMA: a packet to send waits a random backoff of 0..2^BE - 1 units (BE from ``min_be``),
+  then checks the channel (CCA over the last 128 us: the previous tick); busy means another
+  backoff with BE + 1 (up to ``max_be``), at most ``max_backoffs`` times, then the packet is
+  dropped. Broadcasts get no acknowledgement and no retransmission.
+- Lookahead: a node promises no transmission before its next backoff expiry, its queued
+  packet's due time, interval/2 after now (the earliest a packet heard now could be forwarded),
+  or the next period; so idle ticks cost neighbours no waiting.
+
+The application (:class:`FloodApp`) gives each node's own packet per period (or none) and
+takes what arrives.
+"""
+
+from __future__ import annotations
+
+import random
+import struct
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from .radio import Outcome, Rx
+from .shim import Action
+from .wire import LISTEN, OFF, TX
+
+FRAME_TYPE = 0x4E
+_HDR = struct.Struct(">BHBB")  # type, originator, seqno, hops
+HEADER_BYTES = _HDR.size
+
+
+@dataclass(frozen=True)
+class NetfloodConfig:
+    tick_us: int = 320
+    period_ms: int = 2000
+    rounds: int = 3
+    interval_ms: int = 32  # queue_time (CLOCK_SECOND/32 in Contiki's example): delay interval/2 + random(interval/2)
+    hops_max: int = 16
+    min_be: int = 3
+    max_be: int = 5
+    max_backoffs: int = 4
+    cca_threshold_dbm: float = -90.0  # Contiki's CC2420_CONF_CCA_THRESH -45 + RSSI offset -45
+    spread_ms: int = 500  # own packets go out at a random time in the first spread_ms of a period
+    quiet_ms: int = 200  # radio off after this long with nothing heard and nothing to send
+
+    @property
+    def period_ticks(self) -> int:
+        return self.period_ms * 1000 // self.tick_us
+
+    def ticks(self, ms: float) -> int:
+        return max(1, int(ms * 1000 // self.tick_us))
+
+
+class FloodApp(Protocol):
+    def own_packet(self, round_no: int, now_us: int) -> bytes | None: ...
+    def deliver(self, originator: int, payload: bytes, tick: int) -> None: ...
+
+
+@dataclass
+class Queued:
+    originator: int
+    seqno: int
+    hops: int
+    payload: bytes
+    due: int  # tick at which the MAC gets it
+
+    def frame(self) -> bytes:
+        return _HDR.pack(FRAME_TYPE, self.originator, self.seqno & 0xFF, self.hops) + self.payload
+
+
+@dataclass
+class Mac:
+    packet: Queued
+    until: int  # backoff expires
+    nb: int = 0
+    be: int = 3
+
+
+@dataclass
+class RoundStats:
+    round: int
+    start: int
+    heard: set = field(default_factory=set)
+    last_new_tick: int | None = None
+    forwarded: int = 0
+    dropped_busy: int = 0
+    cancelled: int = 0
+    stale_reforwards: int = 0
+
+
+class Netflood:
+    asynchronous = True
+
+    def __init__(self, node: int, n_nodes: int, cfg: NetfloodConfig, app: FloodApp, rng: random.Random):
+        self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng
+        self.queued: Queued | None = None
+        self.mac: Mac | None = None
+        self.last: tuple[int, int] | None = None  # the last (originator, seqno) taken
+        self.seen: set[tuple[int, int]] = set()  # (bookkeeping only: which packets were ever taken)
+        self.seqno = 0
+        self.busy_prev = False  # CCA: was the channel busy in the previous tick?
+        self.quiet_since = 0
+        self.round: int | None = None
+        self.stats: RoundStats | None = None
+        self.events: list[dict] = []
+        self.results: list[dict] = []
+        self.off = False
+
+    # --- time -------------------------------------------------------------------------------
+    def round_of(self, tick: int) -> int:
+        return tick // self.cfg.period_ticks
+
+    def _start_round(self, r: int, tick: int) -> None:
+        if self.stats is not None:
+            self._finish(tick)
+        self.round = r
+        self.stats = RoundStats(r, tick)
+        self.off = False
+        self.quiet_since = tick
+        payload = self.app.own_packet(r, tick * self.cfg.tick_us)
+        if payload is not None:
+            self.seqno = (self.seqno + 1) & 0xFF
+            due = tick + self.rng.randint(0, self.cfg.ticks(self.cfg.spread_ms))  # the app's send time
+            self.queued = Queued(self.node, self.seqno, 0, payload, due)
+            self.stats.heard.add(self.node)
+        self.events.append({"node": self.node, "tick": tick, "kind": "round_start", "round": r, "slot": 0})
+
+    def _finish(self, tick: int) -> None:
+        st = self.stats
+        complete = len(st.heard) == self.n
+        self.results.append({
+            "round": st.round, "complete": complete,
+            "complete_slot": (st.last_new_tick - st.start) if complete and st.last_new_tick is not None else None,
+            "off_slot": tick - st.start, "off_tick": tick - st.start, "flags_set": len(st.heard),
+            "value": None, "bad_frames": 0, "forwarded": st.forwarded, "dropped_busy": st.dropped_busy,
+            "cancelled": st.cancelled, "stale_reforwards": st.stale_reforwards,
+        })
+        self.events.append({"node": self.node, "tick": tick, "kind": "off", "round": st.round,
+                            "slot": tick - st.start, "complete": complete})
+        self.stats = None
+
+    # --- the protocol -------------------------------------------------------------------------
+    def on_tick(self, tick: int) -> Action:
+        cfg = self.cfg
+        r = self.round_of(tick)
+        next_round = (r + 1) * cfg.period_ticks
+        if r >= cfg.rounds:
+            return Action(OFF, until=tick + 1)
+        if self.round != r:
+            self._start_round(r, tick)
+        if self.queued is not None and self.mac is None and self.queued.due <= tick:
+            self.mac = Mac(self.queued, tick + self.rng.randint(0, (1 << cfg.min_be) - 1), 0, cfg.min_be)
+            self.queued = None
+        if self.mac is not None and self.mac.until <= tick:
+            m = self.mac
+            if not self.busy_prev:
+                self.mac = None
+                self.quiet_since = tick
+                if m.packet.originator != self.node:
+                    self.stats.forwarded += 1
+                return Action(TX, m.packet.frame())
+            m.nb += 1
+            if m.nb > cfg.max_backoffs:
+                self.mac = None
+                self.stats.dropped_busy += 1
+            else:
+                m.be = min(m.be + 1, cfg.max_be)
+                m.until = tick + 1 + self.rng.randint(0, (1 << m.be) - 1)
+        if self.mac is None and self.queued is None and tick - self.quiet_since >= cfg.ticks(cfg.quiet_ms):
+            self.off = True
+            return Action(OFF, until=next_round)
+        # the earliest this node could transmit: its backoff, its queued packet, or a packet heard
+        # from now on (forwarded interval/2 later at the soonest), or the next period
+        until = min(next_round, tick + max(1, cfg.ticks(cfg.interval_ms / 2)))
+        if self.mac is not None:
+            until = min(until, self.mac.until)
+        if self.queued is not None:
+            until = min(until, self.queued.due)
+        return Action(LISTEN, until=max(until, tick + 1))
+
+    def on_channel(self, tick: int, busy: bool) -> None:
+        self.busy_prev = busy
+        if busy:
+            self.quiet_since = tick
+
+    def on_reception(self, tick: int, out: Outcome) -> None:
+        if out.kind != Rx.RX or self.stats is None or len(out.frame) < HEADER_BYTES:
+            return
+        typ, orig, seqno, hops = _HDR.unpack_from(out.frame)
+        if typ != FRAME_TYPE or orig >= self.n:
+            return
+        key = (orig, seqno)
+        q = self.queued
+        if q is not None and (q.originator, q.seqno) == key:  # ipolite, dups = 1: heard it, drop ours
+            self.queued = None
+            self.stats.cancelled += 1
+        if self.last is not None and orig == self.last[0] and seqno <= self.last[1]:
+            return  # the last packet taken, or older from the same originator
+        stale = key in self.seen
+        self.seen.add(key)
+        if orig not in self.stats.heard:
+            self.stats.heard.add(orig)
+            self.stats.last_new_tick = tick
+        self.app.deliver(orig, out.frame[HEADER_BYTES:], tick)
+        if hops < self.cfg.hops_max:  # forwarded (and only then remembered) with hops + 1
+            if stale:
+                self.stats.stale_reforwards += 1
+            self.last = key
+            half = self.cfg.ticks(self.cfg.interval_ms / 2)
+            self.queued = Queued(orig, seqno, hops + 1, out.frame[HEADER_BYTES:],
+                                 tick + 1 + half + self.rng.randint(0, half))

@@ -1,0 +1,144 @@
+"""CSMA and netflood on the shim (events in, actions out; then small in-process floods)."""
+
+from __future__ import annotations
+
+import random
+from dataclasses import replace
+
+from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
+from node.netflood import HEADER_BYTES, Netflood, NetfloodConfig, Queued
+from node.radio import Outcome, RadioModel, Rx
+from node.shim import RadioShim
+from node.wire import LISTEN, OFF, TX
+
+UDG = RadioModel()
+
+
+class Sink:
+    def __init__(self, own=None):
+        self.own = own
+        self.got = []
+
+    def own_packet(self, r, now_us):
+        return self.own
+
+    def deliver(self, orig, payload, tick):
+        self.got.append((orig, payload, tick))
+
+
+def frame_of(orig, seqno, hops, payload=b"bids"):
+    return Queued(orig, seqno, hops, payload, 0).frame()
+
+
+def rx(frame, sender=1):
+    return Outcome(Rx.RX, (sender,), frame, False)
+
+
+def nf(node=0, own=None, **cfg):
+    return Netflood(node, 25, NetfloodConfig(**cfg), Sink(own), random.Random(7))
+
+
+# --- CSMA ---------------------------------------------------------------------------------------
+
+def test_csma_defers_while_the_channel_is_busy():
+    p = nf(own=b"x", spread_ms=1)
+    sent_at = None
+    for t in range(0, 200):
+        a = p.on_tick(t)
+        if a.kind == TX:
+            sent_at = t
+            break
+        p.on_channel(t, busy=t < 20)  # someone else is on the air for the first 20 ticks
+    assert sent_at is not None and sent_at > 20  # never while the previous tick was busy
+    assert p.results == [] and p.stats.dropped_busy == 0
+
+
+def test_csma_gives_up_after_max_backoffs():
+    p = nf(own=b"x", spread_ms=1, max_backoffs=2)
+    for t in range(0, 400):
+        assert p.on_tick(t).kind != TX
+        p.on_channel(t, busy=True)
+    assert p.stats.dropped_busy == 1 and p.mac is None
+
+
+def test_two_hidden_terminals_collide_at_the_middle_node():
+    # A at 0 m and C at 40 m cannot hear each other (range 25 m) but both reach B at 20 m
+    m = replace(UDG, interference_range_m=30.0)
+    b = AsyncReceiver(m, 1, 1, (20.0, 0.0))
+    d = frame_ticks(40, 320)
+    fa = AirFrame(0, 0.0, 0.0, 0.0, b"A" * 40, 10, 10 + d)
+    fc = AirFrame(2, 40.0, 0.0, 0.0, b"C" * 40, 12, 12 + d)  # C's CCA saw nothing: it starts 2 ticks later
+    out = [b.step(t, [f for f in (fa, fc) if f.start <= t < f.end]) for t in range(10, 12 + d)]
+    assert Rx.RX not in [o.kind for o in out]
+    assert out[0].kind == Rx.BUSY and out[2].kind == Rx.COLLISION  # locked on A, lost when C starts
+    # and A alone is received at its last tick
+    alone = AsyncReceiver(m, 1, 1, (20.0, 0.0))
+    outs = [alone.step(t, [fa]) for t in range(10, 10 + d)]
+    assert outs[-1] == Outcome(Rx.RX, (0,), fa.frame, False) and all(o.kind == Rx.BUSY for o in outs[:-1])
+
+
+def test_capture_decides_per_the_threshold():
+    d = frame_ticks(20, 320)
+    near = AirFrame(0, 10.0, 0.0, 0.0, b"N" * 20, 5, 5 + d)
+    far = AirFrame(2, 0.0, 13.0, 0.0, b"F" * 20, 5, 5 + d)  # 30 log10(1.3) = 3.4 dB weaker
+    for capture_db, decoded in ((3.0, True), (3.5, False)):
+        r = AsyncReceiver(replace(UDG, capture_db=capture_db), 1, 1, (0.0, 0.0))
+        outs = [r.step(t, [near, far]) for t in range(5, 5 + d)]
+        assert (outs[-1].kind == Rx.RX) == decoded
+        if decoded:
+            assert outs[-1].senders == (0,) and outs[-1].captured
+    # a stronger frame that starts later cannot take the lock (preamble), it only interferes
+    r = AsyncReceiver(UDG, 1, 1, (0.0, 0.0))
+    weak = AirFrame(3, 20.0, 0.0, 0.0, b"W" * 20, 5, 5 + d)
+    strong = AirFrame(4, 2.0, 0.0, 0.0, b"S" * 20, 7, 7 + d)
+    outs = [r.step(t, [f for f in (weak, strong) if f.start <= t < f.end]) for t in range(5, 7 + d)]
+    assert Outcome(Rx.RX, (4,), strong.frame, False) not in outs and outs[2].kind == Rx.COLLISION
+
+
+# --- netflood -----------------------------------------------------------------------------------
+
+def test_netflood_forwards_once_and_drops_duplicates():
+    p = nf(node=5)
+    p.on_tick(0)
+    p.on_reception(3, rx(frame_of(2, 1, 0)))
+    assert p.queued is not None and p.queued.hops == 1 and p.app.got == [(2, b"bids", 3)]
+    p.on_reception(4, rx(frame_of(2, 1, 3)))  # the same packet again: dropped, and it cancels ours
+    assert p.queued is None and p.stats.cancelled == 1 and len(p.app.got) == 1
+
+
+def test_netflood_refloods_a_stale_copy_after_another_originators_packet():
+    p = nf(node=5)
+    p.on_tick(0)
+    p.on_reception(3, rx(frame_of(2, 1, 0)))
+    p.on_reception(60, rx(frame_of(7, 1, 0)))  # another originator: now the last one remembered
+    p.on_reception(90, rx(frame_of(2, 1, 4)))  # a late copy of 2's packet: taken again
+    assert [g[0] for g in p.app.got] == [2, 7, 2] and p.stats.stale_reforwards == 1
+    assert p.queued is not None and (p.queued.originator, p.queued.hops) == (2, 5)
+
+
+def test_netflood_stops_at_hops_max():
+    p = nf(node=5)
+    p.on_tick(0)
+    p.on_reception(3, rx(frame_of(2, 1, 16)))
+    assert p.app.got and p.queued is None  # delivered, not forwarded
+    p.on_reception(9, rx(frame_of(3, 1, 15)))
+    assert p.queued is not None and p.queued.hops == 16
+
+
+def test_forwarding_waits_interval_half_plus_random():
+    half = NetfloodConfig().ticks(NetfloodConfig().interval_ms / 2)
+    delays = set()
+    for seed in range(30):
+        p = Netflood(5, 25, NetfloodConfig(), Sink(), random.Random(seed))
+        p.on_tick(0)
+        p.on_reception(10, rx(frame_of(2, 1, 0)))
+        delays.add(p.queued.due - 10)
+    assert min(delays) >= half and max(delays) <= 2 * half + 1 and len(delays) > 5
+
+
+def test_idle_nodes_promise_silence_ahead():
+    p = nf(node=5)
+    a = p.on_tick(0)
+    assert a.kind == LISTEN and a.until - 0 >= NetfloodConfig().ticks(NetfloodConfig().interval_ms / 2)
+    later = [p.on_tick(t) for t in range(a.until, 4000)]
+    assert any(x.kind == OFF for x in later)  # nothing heard for quiet_ms: radio off for the period
