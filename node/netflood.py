@@ -49,7 +49,7 @@ class NetfloodConfig:
     max_backoffs: int = 4
     cca_threshold_dbm: float = -90.0  # Contiki's CC2420_CONF_CCA_THRESH -45 + RSSI offset -45
     spread_ms: int = 500  # own packets go out at a random time in the first spread_ms of a period
-    quiet_ms: int = 200  # radio off after this long with nothing heard and nothing to send
+    quiet_ms: int = 200  # after the send window, radio off after this long with nothing heard or sent
 
     @property
     def period_ticks(self) -> int:
@@ -94,6 +94,7 @@ class RoundStats:
     dropped_busy: int = 0
     cancelled: int = 0
     stale_reforwards: int = 0
+    first_rx_tick: int | None = None  # when this node first heard anything (a flood's arrival)
 
 
 class Netflood:
@@ -101,8 +102,10 @@ class Netflood:
 
     def __init__(self, node: int, n_nodes: int, cfg: NetfloodConfig, app: FloodApp, rng: random.Random):
         self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng
-        self.queued: Queued | None = None
-        self.mac: Mac | None = None
+        self.queued: Queued | None = None  # ipolite's one slot (forwards)
+        self.own: Queued | None = None  # this node's own packet, due at its send time
+        self.macq: list[Queued] = []  # handed to the MAC, waiting for it
+        self.mac: Mac | None = None  # the packet in backoff
         self.last: tuple[int, int] | None = None  # the last (originator, seqno) taken
         self.seen: set[tuple[int, int]] = set()  # (bookkeeping only: which packets were ever taken)
         self.seqno = 0
@@ -112,35 +115,32 @@ class Netflood:
         self.stats: RoundStats | None = None
         self.events: list[dict] = []
         self.results: list[dict] = []
-        self.off = False
 
     # --- time -------------------------------------------------------------------------------
     def round_of(self, tick: int) -> int:
         return tick // self.cfg.period_ticks
 
     def _start_round(self, r: int, tick: int) -> None:
-        if self.stats is not None:
-            self._finish(tick)
         self.round = r
         self.stats = RoundStats(r, tick)
-        self.off = False
         self.quiet_since = tick
         payload = self.app.own_packet(r, tick * self.cfg.tick_us)
         if payload is not None:
             self.seqno = (self.seqno + 1) & 0xFF
             due = tick + self.rng.randint(0, self.cfg.ticks(self.cfg.spread_ms))  # the app's send time
-            self.queued = Queued(self.node, self.seqno, 0, payload, due)
+            self.own = Queued(self.node, self.seqno, 0, payload, due)  # sent at once then (ipolite interval 0)
             self.stats.heard.add(self.node)
         self.events.append({"node": self.node, "tick": tick, "kind": "round_start", "round": r, "slot": 0})
 
     def _finish(self, tick: int) -> None:
         st = self.stats
         complete = len(st.heard) == self.n
+        value = getattr(self.app, "value", None)
         self.results.append({
-            "round": st.round, "complete": complete,
+            "round": st.round, "complete": complete, "first_rx_tick": st.first_rx_tick,
             "complete_slot": (st.last_new_tick - st.start) if complete and st.last_new_tick is not None else None,
             "off_slot": tick - st.start, "off_tick": tick - st.start, "flags_set": len(st.heard),
-            "value": None, "bad_frames": 0, "forwarded": st.forwarded, "dropped_busy": st.dropped_busy,
+            "value": value, "bad_frames": 0, "forwarded": st.forwarded, "dropped_busy": st.dropped_busy,
             "cancelled": st.cancelled, "stale_reforwards": st.stale_reforwards,
         })
         self.events.append({"node": self.node, "tick": tick, "kind": "off", "round": st.round,
@@ -156,9 +156,14 @@ class Netflood:
             return Action(OFF, until=tick + 1)
         if self.round != r:
             self._start_round(r, tick)
-        if self.queued is not None and self.mac is None and self.queued.due <= tick:
-            self.mac = Mac(self.queued, tick + self.rng.randint(0, (1 << cfg.min_be) - 1), 0, cfg.min_be)
+        if self.own is not None and self.own.due <= tick:
+            self.macq.append(self.own)
+            self.own = None
+        if self.queued is not None and self.queued.due <= tick:
+            self.macq.append(self.queued)
             self.queued = None
+        if self.mac is None and self.macq:
+            self.mac = Mac(self.macq.pop(0), tick + self.rng.randint(0, (1 << cfg.min_be) - 1), 0, cfg.min_be)
         if self.mac is not None and self.mac.until <= tick:
             m = self.mac
             if not self.busy_prev:
@@ -174,16 +179,26 @@ class Netflood:
             else:
                 m.be = min(m.be + 1, cfg.max_be)
                 m.until = tick + 1 + self.rng.randint(0, (1 << m.be) - 1)
-        if self.mac is None and self.queued is None and tick - self.quiet_since >= cfg.ticks(cfg.quiet_ms):
-            self.off = True
+        # radio off once the window in which robots send their own packets is over and nothing
+        # has been heard or sent for quiet_ms
+        quiet = (self.mac is None and self.queued is None and self.own is None and not self.macq
+                 and self.stats is not None
+                 and tick - self.stats.start >= cfg.ticks(cfg.spread_ms)
+                 and tick - self.quiet_since >= cfg.ticks(cfg.quiet_ms))
+        if self.stats is not None and (quiet or tick + 1 >= next_round):
+            self._finish(tick)  # radio off for the rest of the period
+        if self.stats is None:
+            self.mac = self.queued = self.own = None
+            self.macq = []
             return Action(OFF, until=next_round)
         # the earliest this node could transmit: its backoff, its queued packet, or a packet heard
         # from now on (forwarded interval/2 later at the soonest), or the next period
         until = min(next_round, tick + max(1, cfg.ticks(cfg.interval_ms / 2)))
         if self.mac is not None:
             until = min(until, self.mac.until)
-        if self.queued is not None:
-            until = min(until, self.queued.due)
+        for q in (self.queued, self.own):
+            if q is not None:
+                until = min(until, q.due)
         return Action(LISTEN, until=max(until, tick + 1))
 
     def on_channel(self, tick: int, busy: bool) -> None:
@@ -209,6 +224,8 @@ class Netflood:
         if orig not in self.stats.heard:
             self.stats.heard.add(orig)
             self.stats.last_new_tick = tick
+        if self.stats.first_rx_tick is None:
+            self.stats.first_rx_tick = tick - self.stats.start
         self.app.deliver(orig, out.frame[HEADER_BYTES:], tick)
         if hops < self.cfg.hops_max:  # forwarded (and only then remembered) with hops + 1
             if stale:
@@ -217,3 +234,25 @@ class Netflood:
             half = self.cfg.ticks(self.cfg.interval_ms / 2)
             self.queued = Queued(orig, seqno, hops + 1, out.frame[HEADER_BYTES:],
                                  tick + 1 + half + self.rng.randint(0, half))
+
+
+class ChaosAppFlood:
+    """Any Chaos application over netflood: every robot (or only ``originators``) floods its own
+    value once per period, and each robot merges what arrives with the application's operator.
+    For the max application that is all-to-all by N floods, the AT way."""
+
+    def __init__(self, app, originators: set[int] | None = None):
+        self.app, self.originators = app, originators
+        self.value = None
+
+    def own_packet(self, round_no: int, now_us: int) -> bytes | None:
+        self.value = self.app.initial(round_no, now_us)
+        if self.originators is not None and self.app.node not in self.originators:
+            return None
+        return self.app.encode(self.value)
+
+    def deliver(self, originator: int, payload: bytes, tick: int) -> None:
+        try:
+            self.value = self.app.merge(self.value, self.app.decode(payload))
+        except ValueError:
+            pass

@@ -37,7 +37,14 @@ class Robot:
         self.neighbours = list(nbrs)
         cfg = scenario.chaos
         self.app = make_app(scenario, node, pos, bid_override)
-        self.protocol = Chaos(node, scenario.n, cfg, self.app, rng.stream(scenario.seed, "chaos", node))
+        if scenario.protocol == "netflood":
+            from .netflood import ChaosAppFlood, Netflood
+
+            origins = set(scenario.netflood.originators) or None
+            self.protocol = Netflood(node, scenario.n, scenario.netflood_config(), ChaosAppFlood(self.app, origins),
+                                     rng.stream(scenario.seed, "netflood", node))
+        else:
+            self.protocol = Chaos(node, scenario.n, cfg, self.app, rng.stream(scenario.seed, "chaos", node))
         self.shim = RadioShim(node, pos, scenario.radio.tx_power_dbm, self.neighbours, scenario.radio,
                               scenario.seed, cfg.slot_us, cfg.end_tick, self.protocol,
                               bucket_of=self.protocol.round_of)

@@ -106,16 +106,36 @@ class ChaosConfig:
 
 
 @dataclass(frozen=True)
+class NetfloodSection:
+    """[netflood]: the asynchronous baseline's parameters (see node.netflood)."""
+    interval_ms: int = 32
+    hops_max: int = 16
+    min_be: int = 3
+    max_be: int = 5
+    max_backoffs: int = 4
+    cca_threshold_dbm: float = -90.0
+    spread_ms: int = 500
+    quiet_ms: int = 200
+    originators: tuple[int, ...] = ()  # empty: every robot floods its own packet each period
+
+
+PROTOCOLS = ("chaos", "netflood")
+NETFLOOD_TICK_US = 320  # the 802.15.4 backoff unit
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str = "unnamed"
     description: str = ""
     seed: int = 1
+    protocol: str = "chaos"
     source: str = "<defaults>"
     robots: Robots = field(default_factory=Robots)
     radio: RadioModel = field(default_factory=RadioModel)
     chaos: ChaosConfig = field(default_factory=ChaosConfig)
     tasks: TasksConfig = field(default_factory=TasksConfig)
     allocation: AllocConfig = field(default_factory=AllocConfig)
+    netflood: NetfloodSection = field(default_factory=NetfloodSection)
     text: str = ""  # the TOML it was read from, recorded in the MCAP metadata
 
     @property
@@ -125,6 +145,15 @@ class Scenario:
     @property
     def tick_us(self) -> int:
         return self.chaos.slot_us
+
+    def netflood_config(self):
+        from .netflood import NetfloodConfig
+
+        nf = self.netflood
+        return NetfloodConfig(tick_us=self.chaos.slot_us, period_ms=self.chaos.period_ms, rounds=self.chaos.rounds,
+                              interval_ms=nf.interval_ms, hops_max=nf.hops_max, min_be=nf.min_be, max_be=nf.max_be,
+                              max_backoffs=nf.max_backoffs, cca_threshold_dbm=nf.cca_threshold_dbm,
+                              spread_ms=nf.spread_ms, quiet_ms=nf.quiet_ms)
 
     def positions(self) -> list[tuple[float, float]]:
         return robot_positions(self.robots, self.seed)
@@ -136,8 +165,13 @@ class Scenario:
         return generate(self.tasks, self.seed, base)
 
     def with_overrides(self, robots: int | None = None, seed: int | None = None, strategy: str | None = None,
-                       tasks: int | None = None, pattern: str | None = None) -> "Scenario":
+                       tasks: int | None = None, pattern: str | None = None,
+                       protocol: str | None = None) -> "Scenario":
         s = self
+        if protocol is not None:
+            if protocol not in PROTOCOLS:
+                raise ScenarioError("--protocol", "scenario.protocol", f"one of {', '.join(PROTOCOLS)}", protocol)
+            s = replace(s, protocol=protocol)
         if strategy is not None:
             if strategy not in STRATEGIES:
                 raise ScenarioError("--strategy", "allocation.strategy", f"one of {', '.join(STRATEGIES)}", strategy)
@@ -278,7 +312,12 @@ def _list(v: Any) -> list:
 
 
 SCHEMA: dict[str, dict[str, Check]] = {
-    "scenario": {"name": _str(), "description": _str(), "seed": _int(0)},
+    "scenario": {"name": _str(), "description": _str(), "seed": _int(0), "protocol": _str(PROTOCOLS)},
+    "netflood": {
+        "interval_ms": _int(1, 60_000), "hops_max": _int(1, 255), "min_be": _int(0, 8), "max_be": _int(0, 8),
+        "max_backoffs": _int(0, 16), "cca_threshold_dbm": _float(-130, 0, "dBm"), "spread_ms": _int(0),
+        "quiet_ms": _int(1), "originators": lambda v: tuple(_int(0)(x) for x in _list(v)),
+    },
     "robots": {
         "count": _int(1, 4096), "layout": _str(("grid", "line", "explicit")),
         "spacing_m": _float(0, unit="metres", strict=True), "columns": _int(0),
@@ -331,7 +370,11 @@ def _section(source: str, data: dict, name: str) -> dict:
 
 
 def _apply_allocation(s: Scenario) -> Scenario:
-    """An allocation strategy runs as the Chaos application ``alloc`` for up to max_rounds."""
+    """An allocation strategy runs as the Chaos application ``alloc`` for up to max_rounds;
+    netflood runs on the 802.15.4 backoff unit (320 us ticks) instead of Chaos slots."""
+    if s.protocol == "netflood" and s.chaos.slot_us != NETFLOOD_TICK_US:
+        s = replace(s, chaos=replace(s.chaos, slot_us=NETFLOOD_TICK_US,
+                                     max_slots=min(s.chaos.max_slots, s.chaos.period_us // NETFLOOD_TICK_US - 1)))
     if s.allocation.strategy == "none":
         if s.chaos.app == "alloc":
             raise ScenarioError(s.source, "chaos.app", "'max' unless allocation.strategy is set", "alloc")
@@ -413,6 +456,8 @@ def parse(text: str, source: str = "<string>") -> Scenario:
         chaos=ChaosConfig(**_section(source, data, "chaos")),
         tasks=TasksConfig(**_section(source, data, "tasks")),
         allocation=AllocConfig(**_section(source, data, "allocation")),
+        netflood=NetfloodSection(**_section(source, data, "netflood")),
+        protocol=meta.get("protocol", "chaos"),
     )
     s = _apply_allocation(s)
     if "count" not in robots and s.robots.layout == "explicit":

@@ -142,3 +142,39 @@ def test_idle_nodes_promise_silence_ahead():
     assert a.kind == LISTEN and a.until - 0 >= NetfloodConfig().ticks(NetfloodConfig().interval_ms / 2)
     later = [p.on_tick(t) for t in range(a.until, 4000)]
     assert any(x.kind == OFF for x in later)  # nothing heard for quiet_ms: radio off for the period
+
+
+# --- on the shim, in-process ---------------------------------------------------------------------
+
+def _flood(originators):
+    from node.scenario import load
+    from node.transport import inproc
+
+    sc = load("scenarios/demo.toml").with_overrides(protocol="netflood")
+    sc = replace(sc, chaos=replace(sc.chaos, rounds=1), netflood=replace(sc.netflood, originators=originators))
+    return sc, inproc.run(sc)
+
+
+def test_a_flood_from_one_originator_reaches_all_25_robots_over_several_hops():
+    sc, robots = _flood((0,))
+    assert sc.tick_us == 320 and sc.hop_diameter() >= 4
+    res = [r.protocol.results[0] for r in robots]
+    assert all(x["first_rx_tick"] is not None for x in res[1:])  # everyone heard it
+    assert all(r.app.initial(0) is not None for r in robots)
+    from node.wire import decode_air
+
+    sent = next(rec.tick for rec in (decode_air(d) for _t, d in robots[0].sent_air) if rec.action == TX)
+    arrivals = sorted(x["first_rx_tick"] for x in res[1:])
+    assert arrivals[0] > sent  # heard after it was sent...
+    assert arrivals[-1] - sent > 2 * (arrivals[0] - sent)  # ...and the far robots much later, over hops
+    forwards = sum(x["forwarded"] for x in res)
+    assert 0 < forwards <= 24  # each robot forwards it at most once
+
+
+def test_floods_from_everyone_lose_packets_and_say_so():
+    sc, robots = _flood(())
+    res = [r.protocol.results[0] for r in robots]
+    heard = [x["flags_set"] for x in res]
+    assert all(1 <= h <= 25 for h in heard)
+    assert sum(x["complete"] for x in res) == sum(1 for h in heard if h == 25)  # counted, not hidden
+    assert sum(r.shim.stats[0].frames_sent for r in robots) >= 25
