@@ -73,7 +73,7 @@ def scenario_of(log: Log) -> Scenario:
     sc = parse(meta.get("scenario_toml", ""), meta.get("scenario_source", str(log.path)))
     ov = json.loads(meta.get("overrides", "{}") or "{}")
     strategy = ov.get("strategy")
-    return sc.with_overrides(robots=ov.get("robots", int(meta.get("robots", sc.n))),
+    return sc.with_overrides(protocol=ov.get("protocol"), robots=ov.get("robots", int(meta.get("robots", sc.n))),
                              seed=ov.get("seed", int(meta.get("seed", sc.seed))),
                              strategy=strategy,
                              tasks=ov.get("tasks") if strategy not in (None, "none") else None,
@@ -85,6 +85,8 @@ def verify(path: str | Path, summary_path: str | Path | None = None) -> Verifica
     log = Log.read(path)
     v = Verification(Path(path), truncated=log.truncated)
     sc = scenario_of(log)
+    if sc.protocol != "chaos":
+        raise ValueError(f"{path}: replay verification of {sc.protocol} runs (asynchronous frames) is not built yet")
     model, seed, tick_us = sc.radio, sc.seed, sc.tick_us
     round_of = sc.chaos.round_of
     txs_at: dict[int, list[Tx]] = defaultdict(list)

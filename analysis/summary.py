@@ -74,7 +74,7 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
         "robots": scenario.n,
         "seed": scenario.seed,
         "transport": transport,
-        "protocol": "chaos",
+        "protocol": scenario.protocol,
         "app": cfg.app,
         "rounds": len(rounds),
         "ticks": end_tick,

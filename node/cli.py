@@ -45,6 +45,7 @@ def run(
     out: Path = typer.Option(Path("out"), "--out", help="Output folder for run.mcap and summary.json."),
     transport: str = typer.Option("zenoh", "--transport", help="zenoh (a process per robot) or inproc."),
     kill: list[str] = typer.Option([], "--kill", help="Fault injection: SIGKILL robot K at the start of round R (K@R)."),
+    protocol: Optional[str] = typer.Option(None, "--protocol", help="chaos (default) or netflood (override)."),
     strategy: Optional[str] = typer.Option(None, "--strategy", help="dbta, dbta1..dbta5, ibta, aata (override)."),
     tasks: Optional[int] = typer.Option(None, "--tasks", help="Override tasks.count."),
     pattern: Optional[str] = typer.Option(None, "--pattern", help="static, continuous, spiking (override)."),
@@ -62,7 +63,11 @@ def run(
     if transport not in TRANSPORTS:
         typer.echo(f"error: --transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}", err=True)
         raise typer.Exit(2)
-    sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern)
+    sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern, protocol=protocol)
+    if sc.protocol == "netflood" and sc.chaos.app == "alloc":
+        typer.echo("error: --protocol netflood: asyn-DBTA (allocation over netflood) is not built yet; "
+                   "netflood runs the max application", err=True)
+        raise typer.Exit(2)
     console = Console(stderr=True)
     diameter = sc.hop_diameter()
     what = (f"{sc.allocation.strategy} on {sc.tasks.count} {sc.tasks.pattern} tasks, up to {sc.chaos.rounds} rounds"

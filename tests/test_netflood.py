@@ -178,3 +178,17 @@ def test_floods_from_everyone_lose_packets_and_say_so():
     assert all(1 <= h <= 25 for h in heard)
     assert sum(x["complete"] for x in res) == sum(1 for h in heard if h == 25)  # counted, not hidden
     assert sum(r.shim.stats[0].frames_sent for r in robots) >= 25
+
+
+def test_netflood_over_processes_equals_inproc(tmp_path):
+    from analysis import log
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    sc = load("scenarios/line.toml").with_overrides(protocol="netflood")
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh"))
+    i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
+    assert z["dead"] == [] and z["protocol"] == "netflood"
+    assert z["per_round"] == i["per_round"]
+    assert log.receptions(tmp_path / "z" / "run.mcap") == log.receptions(tmp_path / "i" / "run.mcap")
+    assert sum(r["frames_sent"] for r in z["per_round"]) > 8
