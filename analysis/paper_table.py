@@ -49,7 +49,7 @@ def main() -> None:
         cells.append(run_cell(path, strategy, args.tasks, args.robots, seeds, args.out))
     for strategy in ("dbta2", "dbta3", "dbta4", "dbta5", "ibta", "aata"):
         cells.append(run_cell(path, strategy, args.tasks, 10, seeds, args.out))
-    print(f"| strategy | robots | " + " | ".join(METRICS) + " |")
+    print("| strategy | robots | " + " | ".join(METRICS) + " |")
     print("|---|---|" + "---|" * len(METRICS))
     for c in cells:
         vals = [f"{c[m][0]:.1f} ± {c[m][1]:.1f}" if c[m] else "-" for m in METRICS]

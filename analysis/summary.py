@@ -154,9 +154,6 @@ TABLE_HEADER = ["round", "complete", "last slot", "active slots", "agree", "radi
                 "captures"]
 
 
-ALLOC_HEADER = ["metric", "value"]
-
-
 def alloc_rows(summary: dict) -> list[list[str]]:
     q = summary["queues"]
     lengths = sorted(len(v) for v in q.values())

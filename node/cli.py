@@ -94,7 +94,7 @@ def run(
     table = Table(title=f"{summary['scenario']} - {summary['robots']} robots, seed {summary['seed']}, "
                         f"{summary['transport']}")
     if summary["app"] == "alloc":
-        from analysis.summary import ALLOC_HEADER, alloc_rows
+        from analysis.summary import alloc_rows
 
         table.add_column("metric")
         table.add_column("value", justify="right")

@@ -26,7 +26,7 @@ from __future__ import annotations
 import random
 import struct
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 from .radio import Outcome, Rx
 from .shim import Action

@@ -20,7 +20,7 @@ from .apps import make_app
 from .chaos import Chaos
 from .scenario import Scenario
 from .shim import RadioShim
-from .wire import HORIZON_END, Malformed, decode_air, encode_air, encode_json, encode_rx
+from .wire import Malformed, decode_air, encode_air, encode_json, encode_rx
 
 log = logging.getLogger(__name__)
 

@@ -6,9 +6,8 @@ import random
 from dataclasses import replace
 
 from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
-from node.netflood import HEADER_BYTES, Netflood, NetfloodConfig, Queued
+from node.netflood import Netflood, NetfloodConfig, Queued
 from node.radio import Outcome, RadioModel, Rx
-from node.shim import RadioShim
 from node.wire import LISTEN, OFF, TX
 
 UDG = RadioModel()

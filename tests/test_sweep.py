@@ -6,7 +6,7 @@ import csv
 
 import pytest
 
-from analysis import figures, sweep
+from analysis import sweep
 from node.cli import app
 from typer.testing import CliRunner
 
