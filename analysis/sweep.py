@@ -53,7 +53,7 @@ def run_cell(cell: Cell) -> dict:
     from node.scenario import load
 
     sc = load(scenario_path(cell.pattern)).with_overrides(strategy=cell.strategy, tasks=cell.tasks,
-                                                          robots=cell.robots, seed=cell.seed)
+                                                          robots=cell.robots, seed=cell.seed, protocol=cell.protocol)
     s = launch(sc, RunOptions(transport="inproc", record=False))
     row = {k: getattr(cell, k) for k in KEY}
     row.update({m: s.get(m) for m in METRICS})

@@ -64,9 +64,8 @@ def run(
         typer.echo(f"error: --transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}", err=True)
         raise typer.Exit(2)
     sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern, protocol=protocol)
-    if sc.protocol == "netflood" and sc.chaos.app == "alloc":
-        typer.echo("error: --protocol netflood: asyn-DBTA (allocation over netflood) is not built yet; "
-                   "netflood runs the max application", err=True)
+    if sc.protocol == "netflood" and sc.chaos.app == "alloc" and sc.allocation.kind == "aata":
+        typer.echo("error: --protocol netflood: AATA over netflood is not built; use dbta or ibta", err=True)
         raise typer.Exit(2)
     console = Console(stderr=True)
     diameter = sc.hop_diameter()
@@ -250,6 +249,7 @@ def sweep(
     seeds: str = typer.Option("1..15", "--seeds", help="Seeds: N, N,M,... or LO..HI."),
     robots: int = typer.Option(25, "--robots"),
     jobs: Optional[int] = typer.Option(None, "--jobs", help="Worker processes (default: all cores)."),
+    protocols: str = typer.Option("chaos", "--protocols", help="chaos and/or netflood (asyn-DBTA), comma-separated."),
 ) -> None:
     """Run the paper's experiment grid in-process on all cores; a finished cell is never rerun."""
     from rich.console import Console
@@ -268,7 +268,18 @@ def sweep(
         if x not in PATTERNS or x == "explicit":
             typer.echo(f"error: --patterns: unknown pattern {x!r}", err=True)
             raise typer.Exit(2)
-    cells = sweep_mod.grid(strat, pats, _int_range(tasks, "--tasks"), _int_range(seeds, "--seeds"), robots)
+    from node.scenario import PROTOCOLS
+
+    protos = [x for x in protocols.split(",") if x]
+    for x in protos:
+        if x not in PROTOCOLS:
+            typer.echo(f"error: --protocols: unknown protocol {x!r}", err=True)
+            raise typer.Exit(2)
+    if "netflood" in protos and "aata" in strat:
+        typer.echo("error: --protocols netflood: AATA over netflood is not built; leave aata out", err=True)
+        raise typer.Exit(2)
+    cells = [c for p in protos for c in sweep_mod.grid(strat, pats, _int_range(tasks, "--tasks"),
+                                                       _int_range(seeds, "--seeds"), robots, protocol=p)]
     console = Console()
     with Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TimeRemainingColumn(), console=console) as bar:

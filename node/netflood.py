@@ -143,8 +143,14 @@ class Netflood:
             "value": value, "bad_frames": 0, "forwarded": st.forwarded, "dropped_busy": st.dropped_busy,
             "cancelled": st.cancelled, "stale_reforwards": st.stale_reforwards,
         })
+        finish = getattr(self.app, "finish_round", None)
+        extra = {}
+        if finish is not None:
+            self.results[-1].update(finish(st.round, complete, tick * self.cfg.tick_us))
+            if "allocation" in self.results[-1]:
+                extra = {"allocated": len(self.results[-1]["allocation"])}
         self.events.append({"node": self.node, "tick": tick, "kind": "off", "round": st.round,
-                            "slot": tick - st.start, "complete": complete})
+                            "slot": tick - st.start, "complete": complete, **extra})
         self.stats = None
 
     # --- the protocol -------------------------------------------------------------------------
@@ -155,6 +161,9 @@ class Netflood:
         if r >= cfg.rounds:
             return Action(OFF, until=tick + 1)
         if self.round != r:
+            done = getattr(self.app, "finished", None)
+            if done is not None and done(tick * cfg.tick_us):
+                return Action(OFF, until=cfg.rounds * cfg.period_ticks)
             self._start_round(r, tick)
         if self.own is not None and self.own.due <= tick:
             self.macq.append(self.own)
@@ -256,3 +265,39 @@ class ChaosAppFlood:
             self.value = self.app.merge(self.value, self.app.decode(payload))
         except ValueError:
             pass
+
+
+class DbtaFlood:
+    """asyn-DBTA: every period each robot floods its own DBTA bids (its i best, Algorithm 1 on
+    an empty packet) once; when the period ends it allocates with Algorithm 2 on everything that
+    arrived. There is no "complete" to wait for: lost floods show up as conflicts or as tasks
+    left for later periods (DESIGN.md section 4)."""
+
+    def __init__(self, app, n_nodes: int):
+        from . import alloc
+
+        self.alloc, self.app = alloc, app
+        self.capacity = n_nodes * app.i
+        self.value: tuple = ()
+
+    def finished(self, now_us: int) -> bool:
+        return self.app.stopped
+
+    def own_packet(self, round_no: int, now_us: int) -> bytes | None:
+        a = self.app
+        a._prefs = a._my_prefs(now_us)
+        own, a._placed = self.alloc.place_bids((), a.node, a._prefs, a.i, a.i, a.dynamic)
+        self.value = own
+        return a.layout.encode(own) if own else None
+
+    def deliver(self, originator: int, payload: bytes, tick: int) -> None:
+        try:
+            table = self.app.layout.decode(payload)
+        except ValueError:
+            return
+        self.value = self.app._defend(self.alloc.merge(self.value, table, self.capacity))
+
+    def finish_round(self, round_no: int, complete: bool, now_us: int) -> dict:
+        out = self.app.finish(round_no, self.value, True, now_us)
+        out["heard_all"] = complete
+        return out

@@ -40,8 +40,16 @@ class Robot:
         if scenario.protocol == "netflood":
             from .netflood import ChaosAppFlood, Netflood
 
+            from .netflood import DbtaFlood
+
             origins = set(scenario.netflood.originators) or None
-            self.protocol = Netflood(node, scenario.n, scenario.netflood_config(), ChaosAppFlood(self.app, origins),
+            if cfg.app == "alloc":
+                if scenario.allocation.kind == "aata":
+                    raise ValueError("AATA over netflood is not built: use dbta or ibta with --protocol netflood")
+                flood = DbtaFlood(self.app, scenario.n)
+            else:
+                flood = ChaosAppFlood(self.app, origins)
+            self.protocol = Netflood(node, scenario.n, scenario.netflood_config(), flood,
                                      rng.stream(scenario.seed, "netflood", node))
         else:
             self.protocol = Chaos(node, scenario.n, cfg, self.app, rng.stream(scenario.seed, "chaos", node))

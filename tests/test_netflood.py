@@ -191,3 +191,36 @@ def test_netflood_over_processes_equals_inproc(tmp_path):
     assert z["per_round"] == i["per_round"]
     assert log.receptions(tmp_path / "z" / "run.mcap") == log.receptions(tmp_path / "i" / "run.mcap")
     assert sum(r["frames_sent"] for r in z["per_round"]) > 8
+
+
+def _asyn(tasks=12, robots=9, seed=2):
+    from node.scenario import load
+
+    return load("scenarios/paper-static.toml").with_overrides(strategy="dbta", tasks=tasks, robots=robots, seed=seed,
+                                                              protocol="netflood")
+
+
+def test_asyn_dbta_allocates_on_what_arrived_and_counts_conflicts():
+    from analysis import summary as summary_mod
+    from node.transport import inproc
+
+    sc = _asyn()
+    robots = inproc.run(sc)
+    s = summary_mod.build(sc, {r.id: r.result() for r in robots}, transport="inproc", wall_s=0, run_id="", dead=[])
+    assert s["protocol"] == "netflood" and s["strategy"] == "dbta2"
+    queued = [t for q in s["queues"].values() for t in q]
+    assert s["unallocated"] == 0 and s["tasks_allocated"] == 12 == len(set(queued))
+    assert s["conflicts"] == sum(1 for t in set(queued) if queued.count(t) > 1)
+    assert s["rounds"] < sc.allocation.max_rounds
+    assert all("heard_all" in x for r in robots for x in r.protocol.results if "allocation" in x)
+
+
+def test_asyn_dbta_over_processes_equals_inproc(tmp_path):
+    from node.launcher import RunOptions, launch
+
+    sc = _asyn(tasks=8, robots=9, seed=4)
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh"))
+    i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
+    assert z["dead"] == []
+    for key in ("queues", "makespan_s", "convergence_s", "conflicts", "per_round"):
+        assert z[key] == i[key], key
