@@ -70,7 +70,7 @@ class Pacer:
 
     def stats(self) -> dict:
         return {"ticks": self.ticks, "overruns": self.overruns, "tolerance_ms": self.tolerance_us / 1000,
-                "epoch": self.epoch, "worst_tick": self.worst_tick,
+                "worst_tick": self.worst_tick,
                 "max_lag_ms": round(self.max_lag_us / 1000, 3),
                 "mean_lag_ms": round(self.lag_sum_us / 1000 / max(1, self.ticks), 3)}
 
