@@ -80,9 +80,10 @@ def scenario_of(log: Log) -> Scenario:
                              pattern=ov.get("pattern") if strategy not in (None, "none") else None)
 
 
-def verify(path: str | Path, summary_path: str | Path | None = None) -> Verification:
+def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | None = None) -> Verification:
+    """Verify the log at ``path`` (``log``: the same log, already read)."""
     t0 = time.perf_counter()
-    log = Log.read(path)
+    log = log if log is not None else Log.read(path)
     v = Verification(Path(path), truncated=log.truncated)
     sc = scenario_of(log)
     if sc.protocol != "chaos":

@@ -127,7 +127,7 @@ def _table(rows: list[tuple[str, str]]) -> str:
 
 def build(path: str | Path) -> str:
     log = Log.read(path)
-    v = replay.verify(path)
+    v = replay.verify(path, log=log)
     sc = replay.scenario_of(log)
     round_of = sc.chaos.round_of
     pos: dict[int, tuple[float, float]] = {}

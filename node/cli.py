@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import typer
 
@@ -17,12 +17,22 @@ REPO = Path(__file__).resolve().parent.parent
 DEMO = REPO / "scenarios" / "demo.toml"
 
 
+def _fail(message: str) -> NoReturn:
+    """A usage error for people: one line on stderr, exit code 2."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def _need_file(path: Path) -> None:
+    if not path.is_file():
+        _fail(f"{path}: no such file")
+
+
 def _scenario(path: Path, robots: Optional[int], seed: Optional[int], **more) -> Scenario:
     try:
         return load(path).with_overrides(robots=robots, seed=seed, **more)
     except ScenarioError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2)
+        _fail(str(e))
 
 
 def _parse_kill(items: list[str]) -> dict[int, int]:
@@ -32,8 +42,7 @@ def _parse_kill(items: list[str]) -> dict[int, int]:
             k, r = it.split("@")
             out[int(k)] = int(r)
         except ValueError:
-            typer.echo(f"error: --kill: expected ROBOT@ROUND (e.g. 3@1), got {it!r}", err=True)
-            raise typer.Exit(2)
+            _fail(f"--kill: expected ROBOT@ROUND (e.g. 3@1), got {it!r}")
     return out
 
 
@@ -61,12 +70,10 @@ def run(
     from .launcher import TRANSPORTS, RunOptions, launch
 
     if transport not in TRANSPORTS:
-        typer.echo(f"error: --transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}", err=True)
-        raise typer.Exit(2)
+        _fail(f"--transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}")
     sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern, protocol=protocol)
     if sc.protocol == "netflood" and sc.chaos.app == "alloc" and sc.allocation.kind == "aata":
-        typer.echo("error: --protocol netflood: AATA over netflood is not built; use dbta or ibta", err=True)
-        raise typer.Exit(2)
+        _fail("--protocol netflood: AATA over netflood is not built; use dbta or ibta")
     console = Console(stderr=True)
     diameter = sc.hop_diameter()
     what = (f"{sc.allocation.strategy} on {sc.tasks.count} {sc.tasks.pattern} tasks, up to {sc.chaos.rounds} rounds"
@@ -148,19 +155,15 @@ def replay(
     from analysis import replay as replay_mod
 
     console = Console()
-    if not log_file.is_file():
-        typer.echo(f"error: {log_file}: no such file", err=True)
-        raise typer.Exit(2)
+    _need_file(log_file)
     if not verify and not publish:
-        typer.echo("error: say --verify and/or --publish", err=True)
-        raise typer.Exit(2)
+        _fail("say --verify and/or --publish")
     code = 0
     if verify:
         try:
             v = replay_mod.verify(log_file, summary)
         except ValueError as e:
-            typer.echo(f"error: {e}", err=True)
-            raise typer.Exit(2)
+            _fail(str(e))
         if v.truncated:
             console.print(f"[yellow]warning[/]: the log ends early ({v.truncated}); verified what it holds")
         console.print(f"{v.records} messages, {v.receptions} receptions recomputed in {v.seconds:.2f} s "
@@ -192,8 +195,7 @@ def _int_range(text: str, what: str) -> list[int]:
             return list(range(int(lo), int(hi) + 1, int(step or 1)))
         return [int(x) for x in text.split(",") if x]
     except ValueError:
-        typer.echo(f"error: {what}: expected N, N,M,... or LO..HI[:STEP], got {text!r}", err=True)
-        raise typer.Exit(2)
+        _fail(f"{what}: expected N, N,M,... or LO..HI[:STEP], got {text!r}")
 
 
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
@@ -216,8 +218,7 @@ def compose(
     from .deploy import compose_text
 
     if robots < 1:
-        typer.echo(f"error: --robots: expected a positive integer, got {robots}", err=True)
-        raise typer.Exit(2)
+        _fail(f"--robots: expected a positive integer, got {robots}")
     text = compose_text(robots, scenario, run_id)
     if str(out) == "-":
         typer.echo(text, nl=False)
@@ -262,22 +263,18 @@ def sweep(
     pats = [x for x in patterns.split(",") if x]
     for x in strat:
         if x not in STRATEGIES or x == "none":
-            typer.echo(f"error: --strategies: unknown strategy {x!r}", err=True)
-            raise typer.Exit(2)
+            _fail(f"--strategies: unknown strategy {x!r}")
     for x in pats:
         if x not in PATTERNS or x == "explicit":
-            typer.echo(f"error: --patterns: unknown pattern {x!r}", err=True)
-            raise typer.Exit(2)
+            _fail(f"--patterns: unknown pattern {x!r}")
     from node.scenario import PROTOCOLS
 
     protos = [x for x in protocols.split(",") if x]
     for x in protos:
         if x not in PROTOCOLS:
-            typer.echo(f"error: --protocols: unknown protocol {x!r}", err=True)
-            raise typer.Exit(2)
+            _fail(f"--protocols: unknown protocol {x!r}")
     if "netflood" in protos and "aata" in strat:
-        typer.echo("error: --protocols netflood: AATA over netflood is not built; leave aata out", err=True)
-        raise typer.Exit(2)
+        _fail("--protocols netflood: AATA over netflood is not built; leave aata out")
     cells = [c for p in protos for c in sweep_mod.grid(strat, pats, _int_range(tasks, "--tasks"),
                                                        _int_range(seeds, "--seeds"), robots, protocol=p)]
     console = Console()
@@ -300,14 +297,11 @@ def figures(
     """The paper's figures from a sweep table (PNG and SVG)."""
     from analysis import figures as figures_mod
 
-    if not results.is_file():
-        typer.echo(f"error: {results}: no such file", err=True)
-        raise typer.Exit(2)
+    _need_file(results)
     try:
         paths = figures_mod.make(results, out)
     except (ValueError, KeyError) as e:
-        typer.echo(f"error: {results}: {e}", err=True)
-        raise typer.Exit(2)
+        _fail(f"{results}: {e}")
     for p in paths:
         typer.echo(str(p))
 
@@ -320,14 +314,11 @@ def report(
     """One self-contained HTML page: topology, timeline, allocation map, metrics."""
     from analysis import report as report_mod
 
-    if not log_file.is_file():
-        typer.echo(f"error: {log_file}: no such file", err=True)
-        raise typer.Exit(2)
+    _need_file(log_file)
     try:
         typer.echo(str(report_mod.write(log_file, out)))
     except ValueError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2)
+        _fail(str(e))
 
 
 @app.command("export-foxglove")
@@ -338,9 +329,7 @@ def export_foxglove(
     """The same run with JSON + JSON Schema channels that Foxglove displays."""
     from analysis import foxglove
 
-    if not log_file.is_file():
-        typer.echo(f"error: {log_file}: no such file", err=True)
-        raise typer.Exit(2)
+    _need_file(log_file)
     counts = foxglove.export(log_file, out)
     typer.echo(f"wrote {out}: " + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Callable, NamedTuple, Protocol
 
 from . import radio
+from .asyncradio import AirFrame, AsyncReceiver, frame_ticks
 from .radio import Outcome, RadioModel, Rx, Tx
 from .wire import HORIZON_END, LISTEN, OFF, TX, AirRecord
 
@@ -82,8 +83,6 @@ class RadioShim:
         self.pace_pending = False  # step() returned to let the transport publish before pacing
         self.asynchronous = getattr(protocol, "asynchronous", False)  # CSMA: frames span ticks
         if self.asynchronous:
-            from .asyncradio import AsyncReceiver
-
             self._rx = AsyncReceiver(model, seed, node, pos)
             self._frames: dict[int, list] = {j: [] for j in neighbours}  # neighbour -> AirFrames on air
             self.cca_threshold_dbm = getattr(getattr(protocol, "cfg", None), "cca_threshold_dbm", -77.0)
@@ -128,8 +127,6 @@ class RadioShim:
         self.cover[j] = rec.horizon
         if rec.action == TX:
             if self.asynchronous:
-                from .asyncradio import AirFrame, frame_ticks
-
                 end = rec.tick + frame_ticks(len(rec.frame), self.tick_us)
                 self._frames[j].append(AirFrame(j, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame, rec.tick, end))
             else:
@@ -190,7 +187,7 @@ class RadioShim:
                 if a.kind == TX:
                     radio.check_frame(a.frame)
                     if self.asynchronous:  # the frame occupies as many ticks as its airtime
-                        until = self.tick + max(1, -(-radio.airtime_us(len(a.frame)) // self.tick_us))
+                        until = self.tick + frame_ticks(len(a.frame), self.tick_us)
                     elif radio.airtime_us(len(a.frame)) > self.tick_us:
                         raise radio.FrameTooLong(
                             f"a {len(a.frame)}-byte frame takes {radio.airtime_us(len(a.frame))} us on air, "

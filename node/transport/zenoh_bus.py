@@ -326,6 +326,15 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                 history=True)
             token = session.liveliness().declare_token(_alive_key(prefix, "recorder"))
             plen = len(prefix) + 1
+
+            def write(key: str, payload: tuple[bytes, int]) -> tuple[str, int] | None:
+                """Record one message; (topic, robot) if it was a robot's, else None."""
+                topic, _, k = key[plen:].partition("/")
+                if not k.isdigit():
+                    return None
+                rec.write(topic, int(k), *payload)
+                return topic, int(k)
+
             gc.collect()
             gc.freeze()
             gc.disable()
@@ -335,14 +344,11 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                 except queue.Empty:
                     continue
                 if kind == MSG:
-                    topic, _, k = key[plen:].partition("/")
-                    if not k.isdigit():
-                        continue
-                    data, wall = payload
-                    rec.write(topic, int(k), data, wall)
-                    if topic == "result":
-                        pending.discard(int(k))
-                        session.put(f"{prefix}/ack/{k}", b"1", congestion_control=zenoh.CongestionControl.BLOCK)
+                    written = write(key, payload)
+                    if written is not None and written[0] == "result":
+                        pending.discard(written[1])
+                        session.put(f"{prefix}/ack/{written[1]}", b"1",
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
                 elif kind == GONE:
                     k = _robot_of(key)
                     if k is not None:
@@ -355,9 +361,7 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                 except queue.Empty:
                     break
                 if kind == MSG:
-                    topic, _, k = key[plen:].partition("/")
-                    if k.isdigit():
-                        rec.write(topic, int(k), *payload)
+                    write(key, payload)
             token.undeclare()
             live.undeclare()
     finally:
