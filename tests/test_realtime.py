@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import json
-import threading
 
 import zenoh
 
-from node.launcher import RunOptions, free_port, launch
+from node.launcher import free_port
 from node.realtime import Pacer, RealExecutor
 from node.scenario import parse
 from node.tasks import Task
@@ -86,40 +85,40 @@ strategy = "dbta"
 
 
 def test_robocars_receive_goals_and_report_arrivals(tmp_path):
+    from .hosts import mrta_argv, start, summary_from_log, wait_all
+
     path = tmp_path / "robocars.toml"
     path.write_text(SCENARIO)
     sc = parse(SCENARIO, str(path))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_id = "robocars"
+    mcap = tmp_path / "run.mcap"
     goals: list[dict] = []
-    errors: list[BaseException] = []
-    stop = threading.Event()
-
-    def driver():
-        # a stand-in for the cars' drivers: on every goal, "arrive" at once by publishing the pose
-        try:
-            with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
-                def on_cmd(sample):
-                    msg = json.loads(sample.payload.to_bytes())
-                    goals.append(msg)
-                    if msg["goal"] is not None:
-                        g = msg["goal"]
-                        s.put(f"mrta/{run_id}/pose/{msg['node']}", json.dumps({"x_m": g["x_m"], "y_m": g["y_m"]}))
-                sub = s.declare_subscriber(f"mrta/{run_id}/cmd/*", on_cmd)
-                stop.wait(300)
-                sub.undeclare()
-        except BaseException as e:
-            errors.append(e)
-
-    t = threading.Thread(target=driver, daemon=True)
-    t.start()
+    router = start(mrta_argv(["mrta", "router", "--listen", endpoint]), log=tmp_path / "router.log")
     try:
-        z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", listen=endpoint, run_id=run_id, realtime=True))
+        # a stand-in for the cars' drivers, listening before any robot exists: on every goal it
+        # "arrives" at once by publishing the goal as the car's pose
+        with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
+            def on_cmd(sample):
+                msg = json.loads(sample.payload.to_bytes())
+                goals.append(msg)
+                if msg["goal"] is not None:
+                    g = msg["goal"]
+                    s.put(f"mrta/{run_id}/pose/{msg['node']}", json.dumps({"x_m": g["x_m"], "y_m": g["y_m"]}))
+
+            sub = s.declare_subscriber(f"mrta/{run_id}/cmd/*", on_cmd)
+            procs = [start(mrta_argv(["mrta", "record", str(path), "--connect", endpoint, "--run", run_id,
+                                      "--out", str(mcap)]), log=tmp_path / "recorder.log")]
+            procs += [start(mrta_argv(["mrta", "node", "--id", str(k), str(path), "--connect", endpoint,
+                                       "--run", run_id, "--realtime"]), log=tmp_path / f"robot-{k}.log")
+                      for k in range(sc.n)]
+            codes = wait_all(procs)
+            sub.undeclare()
     finally:
-        stop.set()
-        t.join(30)
-    assert not errors
-    assert z["dead"] == [] and z["exit_codes"] == {"0": 0, "1": 0, "2": 0}
+        router.terminate()
+        wait_all([router], 30)
+    assert codes == [0] * (sc.n + 1), (tmp_path / "robot-0.log").read_text()[-500:]
+    z = summary_from_log(mcap)
     assert z["tasks_allocated"] == 4 and z["conflicts"] == 0 and z["unallocated"] == 0
     reached = sorted(t for q in z["queues"].values() for t in q)
     assert reached == [0, 1, 2, 3]  # every task driven to (the queues hold only reached tasks)

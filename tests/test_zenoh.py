@@ -75,39 +75,47 @@ def test_killed_robot_neither_hangs_nor_crashes_the_others(tmp_path, scenario_fi
 
 
 def test_malformed_air_records_are_counted_and_dropped(tmp_path, scenario_file):
-    sc = load(scenario_file("line.toml", rounds=3))
+    from .hosts import mrta_argv, start, summary_from_log, wait_all
+
+    path = scenario_file("line.toml", rounds=2)
+    sc = load(path)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_id = "malformed-test"
     target = 2
-    sent = threading.Event()
-    errors: list[BaseException] = []
+    mcap = tmp_path / "run.mcap"
+    router = start(mrta_argv(["mrta", "router", "--listen", endpoint]), log=tmp_path / "router.log")
+    robots = [start(mrta_argv(["mrta", "node", "--id", str(k), str(path), "--connect", endpoint, "--run", run_id]),
+                    log=tmp_path / f"robot-{k}.log") for k in range(sc.n)]
+    procs = list(robots)
+    try:
+        # a rogue client: once every robot is up (and so subscribed), garbage on robot 2's air
+        # key; only then the recorder, without which no robot starts: the junk arrives first
+        up: set[str] = set()
+        everyone = threading.Event()
 
-    def rogue() -> None:
-        try:
-            started = threading.Event()
-            conf = make_config("client", connect=[endpoint], connect_timeout_ms=60_000)  # router not up yet
-            with zenoh.open(conf) as s:
-                def on_air(sample):
-                    started.set()
-                sub = s.declare_subscriber(f"mrta/{run_id}/air/{target}", on_air)
-                assert started.wait(120), "robot never published"
-                for junk in (b"garbage", b"\x93\x01\x02\x03", b"\xc1", b""):
-                    s.put(f"mrta/{run_id}/air/{target}", junk,
-                          congestion_control=zenoh.CongestionControl.BLOCK)
-                sent.set()
-                sub.undeclare()
-        except BaseException as e:  # surfaced by the assertion below
-            errors.append(e)
+        def on_alive(sample):
+            if sample.kind == zenoh.SampleKind.PUT:
+                up.add(str(sample.key_expr))
+                if len(up) == sc.n:
+                    everyone.set()
 
-    t = threading.Thread(target=rogue, daemon=True)
-    t.start()
-    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", listen=endpoint, run_id=run_id))
-    t.join(30)
-    assert not errors and sent.is_set()
-    assert z["dead"] == []
+        with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as rogue:
+            sub = rogue.liveliness().declare_subscriber(f"mrta/{run_id}/alive/robot/*", on_alive, history=True)
+            assert everyone.wait(120), f"only {len(up)} robots came up"
+            for junk in (b"garbage", b"\x93\x01\x02\x03", b"\xc1", b""):
+                rogue.put(f"mrta/{run_id}/air/{target}", junk, congestion_control=zenoh.CongestionControl.BLOCK)
+            sub.undeclare()
+        procs.append(start(mrta_argv(["mrta", "record", str(path), "--connect", endpoint, "--run", run_id,
+                                      "--out", str(mcap)]), log=tmp_path / "recorder.log"))
+        codes = wait_all(procs)
+    finally:
+        router.terminate()
+        wait_all([router], 30)
+    assert codes == [0] * (sc.n + 1)
+    z = summary_from_log(mcap)
     assert z["malformed"] > 0
     assert all(r["nodes_complete"] == sc.n and r["agree"] for r in z["per_round"])
-    events = [e for e in log.json_messages(tmp_path / "z" / "run.mcap", "event") if e["kind"] == "malformed"]
+    events = [e for e in log.json_messages(mcap, "event") if e["kind"] == "malformed"]
     assert events and {e["sender"] for e in events} == {target}
     assert {e["node"] for e in events} <= {target - 1, target + 1, target - 2, target + 2}
 
