@@ -8,6 +8,12 @@ reported. It then recomputes the
 summary from the log: radio-on time, frames, collisions and captures per round and robot from
 the raw air and reception records (not from what the robots counted), everything else from the
 robots' recorded results, and compares the lot with ``summary.json``.
+
+It also re-executes every robot (:mod:`analysis.reexec`): each one's protocol and application
+run again from its neighbours' recorded records, and every frame, reception, event and result
+it outputs is compared with the log, bit for bit. The summary is then recomputed from the
+re-executed results, so a forged result in ``summary.json`` shows as a difference too.
+Asynchronous (netflood) runs are checked by re-execution alone: their receptions span ticks.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from node.wire import HORIZON_END, TX, Malformed, decode_air, decode_event, deco
 
 from . import summary as summary_mod
 from .log import Log
+from .reexec import Divergence, reexecute
 
 # summary fields that describe the execution rather than the run's outcome
 NOT_REPLAYABLE = {"wall_s", "timing", "run_id", "exit_codes", "recorder_exit_code", "transport", "dead", "realtime",
@@ -63,10 +70,13 @@ class Verification:
     malformed: int = 0
     seconds: float = 0.0
     recomputed: dict = field(default_factory=dict)
+    divergences: list[Divergence] = field(default_factory=list)  # re-execution (analysis.reexec)
+    reexecuted: dict = field(default_factory=dict)  # what re-execution checked: frames, receptions, events, results
+    incomplete: list[str] = field(default_factory=list)  # robots a truncated log let re-execute in part only
 
     @property
     def ok(self) -> bool:
-        return not self.mismatches and not self.metric_diffs
+        return not self.mismatches and not self.metric_diffs and not self.divergences
 
 
 def scenario_of(log: Log) -> Scenario:
@@ -90,8 +100,7 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     log = log if log is not None else Log.read(path)
     v = Verification(Path(path), truncated=log.truncated)
     sc = scenario_of(log)
-    if sc.protocol != "chaos":
-        raise ValueError(f"{path}: replay verification of {sc.protocol} runs (asynchronous frames) is not built yet")
+    synchronous = sc.protocol == "chaos"
     model, seed, tick_us = sc.radio, sc.seed, sc.tick_us
     round_of = sc.chaos.round_of
     txs_at: dict[int, list[Tx]] = defaultdict(list)
@@ -139,7 +148,7 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     resolve = radio.resolve
     plan = sc.fault_plan()  # scripted partitions cut links: the same filter the robots applied
     cut = plan.cut if plan.cuts else None
-    for node, entries in reported.items():
+    for node, entries in reported.items() if synchronous else ():
         track = sorted(pos.get(node, ()))
         starts = [t for t, _x, _y in track]
         gone = lost.get(node, {})
@@ -162,7 +171,14 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     for node, ticks in tx_ticks.items():
         for tick in ticks:
             stats[(round_of(tick), node)]["tx"] += 1
-    v.recomputed = _recomputed_summary(sc, results, stats, tick_us)
+    rex = reexecute(sc, log.messages, truncated=bool(log.truncated))
+    v.divergences, v.incomplete = rex.divergences, rex.incomplete
+    v.reexecuted = {**rex.checked, "processes": rex.processes}
+    if not synchronous:
+        v.receptions = rex.checked["receptions"]
+    # the summary from what the robots did when run again (a forged result in the log or the
+    # summary shows), the recorded result where re-execution could not finish
+    v.recomputed = _recomputed_summary(sc, {**results, **rex.results}, stats if synchronous else None, tick_us)
     if summary_path is None:
         cand = Path(path).with_name("summary.json")
         summary_path = cand if cand.exists() else None
@@ -175,6 +191,8 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
 
 def _recomputed_summary(sc: Scenario, results: dict[int, dict], stats, tick_us: int) -> dict:
     s = summary_mod.build(sc, results, transport="replay", wall_s=0.0, run_id="", dead=[])
+    if stats is None:
+        return s
     for row in s["per_round"]:
         r = row["round"]
         nodes = [int(k) for k in row["radio_on_s"]]

@@ -257,9 +257,11 @@ class Robot:
         k = bisect.bisect_right(sent, from_tick, key=lambda r: r[1])  # horizons only grow
         return [d for _t, _h, d in sent[k:]]
 
-    def peer_back(self, j: int) -> int | None:
+    def peer_back(self, j: int, fresh: bool = True) -> int | None:
         """Neighbour ``j`` (lost before) runs again: take it back from the next unresolved tick.
-        Returns that tick, or None if this robot is done (it can take nobody back)."""
+        Returns that tick, or None if this robot is done (it can take nobody back).
+        ``fresh``: a new process of ``j`` (False: the same one, which took this one back late;
+        said in the event, for replay's re-execution)."""
         if j not in self.shim.cover or j in self.shim.live:
             return None
         if self.shim.done:
@@ -270,7 +272,7 @@ class Robot:
         self.shim.back(j, tick)
         self.lost.pop(j, None)
         self._events.append({"node": self.id, "tick": tick, "kind": "neighbour_back", "round": None,
-                             "neighbour": j})
+                             "neighbour": j, **({} if fresh else {"fresh": False})})
         return tick
 
     def peer_gone(self, j: int) -> None:

@@ -268,7 +268,7 @@ def test_line_kill_restart_partition_heal(tmp_path):
     views_agreed(s)
     completions_by_the_living(sc, s)
     v = replay.verify(tmp_path / "run.mcap")
-    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3])
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
     assert v.receptions > 0
     # the report marks the rejoined robot and the partition, lists the faults and each round's views
     from analysis import report

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from analysis import replay
 from analysis.log import Log
+from analysis.log import json_messages as log_json
 from node.cli import app
 from node.launcher import RunOptions, free_port, launch
 from node.radio import Rx
@@ -44,7 +45,7 @@ def test_verification_of_a_run_with_a_crash(tmp_path):
     sc = load("scenarios/line.toml")
     launch(sc, RunOptions(out=tmp_path / "k", transport="zenoh", kill={3: 1}))
     v = replay.verify(tmp_path / "k" / "run.mcap")
-    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3])
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
 
 
 def _rewrite(src, dst, change):
@@ -157,3 +158,133 @@ def test_export_foxglove_gives_json_channels_with_schemas(tmp_path):
             if topic == "air" and obj["action"] == "tx":
                 assert len(bytes.fromhex(obj["frame_hex"])) == obj["frame_bytes"] > 0
     assert seen["air"] == n_air and seen["rx"] == n_rx and seen["result"] == 8 and seen["event"] > 0
+
+
+# --- re-execution: what the robots did, not only what they heard ---------------------------------
+
+def _first_tx(log_path, node, skip=0):
+    from node.wire import TX, decode_air
+
+    seen = 0
+    for m in Log.read(log_path).messages:
+        if m.topic == "air" and m.node == node:
+            rec = decode_air(m.data)
+            if rec.action == TX:
+                if seen == skip:
+                    return rec
+                seen += 1
+    raise AssertionError("no frame")
+
+
+def test_every_robot_is_re_executed_and_everything_it_output_checked(tmp_path):
+    good = run(tmp_path, "g", strategy="dbta", tasks=10, robots=9, pattern="continuous")
+    v = replay.verify(good)
+    assert v.ok, [str(d) for d in v.divergences[:3]]
+    c = v.reexecuted
+    assert c["processes"] == 9 and c["results"] == 9 and c["frames"] > 100 and c["events"] > 9
+    assert c["receptions"] == v.receptions  # every reported reception re-executed too
+
+
+def test_a_forged_frame_is_flagged_at_its_tick_and_robot(tmp_path):
+    # a frame whose bytes were changed (a byte of its payload): every reception report stays
+    # true (who was heard does not depend on the bytes), so only re-execution can tell
+    from collections import Counter
+
+    from node.wire import TX, decode_air, encode_air
+
+    good = run(tmp_path, "g", strategy="dbta", tasks=8, robots=9)
+    shutil.copy(good.with_name("summary.json"), tmp_path / "summary.json")
+    txs = [decode_air(m.data) for m in Log.read(good).messages if m.topic == "air"]
+    txs = [r for r in txs if r.action == TX]
+    alone = Counter(r.tick for r in txs)
+    # a frame nobody else sent in its slot (so no constructive interference depends on its bytes)
+    target = [r for r in txs if alone[r.tick] == 1][3]
+    node = target.node
+
+    def change(topic, node, data):
+        if topic == "air":
+            rec = decode_air(data)
+            if rec.tick == target.tick and rec.node == target.node:
+                frame = bytearray(rec.frame)
+                frame[-1] ^= 0x5A
+                return encode_air(rec._replace(frame=bytes(frame)))
+        return data
+
+    bad = tmp_path / "run.mcap"
+    _rewrite(good, bad, change)
+    v = replay.verify(bad)
+    assert v.mismatches == []  # the receptions alone look right
+    assert not v.ok
+    first = min(v.divergences, key=lambda d: d.tick)
+    assert (first.tick, first.node) == (target.tick, node) and "frame differs" in first.what, \
+        [str(d) for d in v.divergences[:5]]
+    res = CliRunner().invoke(app, ["replay", str(bad), "--verify"])
+    assert res.exit_code == 1 and f"tick {target.tick} robot {node}" in res.output, res.output
+
+
+def test_a_frame_the_robot_never_sent_is_flagged(tmp_path):
+    from node.wire import LISTEN, TX, decode_air, encode_air
+
+    good = run(tmp_path, "g", path="scenarios/line.toml")
+    real = _first_tx(good, 2)
+    done = {}
+
+    def change(topic, node, data):
+        # robot 5's first LISTEN record becomes a transmission of robot 2's frame
+        if topic == "air" and node == 5 and not done:
+            rec = decode_air(data)
+            if rec.action == LISTEN:
+                done["tick"] = rec.tick
+                return encode_air(rec._replace(action=TX, frame=real.frame))
+        return data
+
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, change)
+    v = replay.verify(bad, summary_path=good.with_name("summary.json"))
+    ours = [d for d in v.divergences if d.node == 5]
+    assert ours and ours[0].tick == done["tick"] and "did not send" in ours[0].what, [str(d) for d in v.divergences]
+
+
+def test_a_forged_result_is_flagged_and_the_summary_recomputed_from_what_the_robots_did(tmp_path):
+    import json
+
+    good = run(tmp_path, "g", strategy="dbta", tasks=8, robots=9)
+    summary = json.loads(good.with_name("summary.json").read_text())
+    busy = min(r["node"] for r in log_json(good, "result") if r["queue"])
+
+    def change(topic, node, data):
+        if topic == "result" and node == busy:
+            r = json.loads(data)
+            r["queue"] = []  # a robot that worked "did nothing"
+            return json.dumps(r).encode()
+        return data
+
+    bad = tmp_path / "run.mcap"
+    _rewrite(good, bad, change)
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    v = replay.verify(bad)
+    assert [(d.node, "result differs" in d.what) for d in v.divergences] == [(busy, True)], \
+        [str(d) for d in v.divergences]
+    assert v.metric_diffs == []  # the summary is the re-executed robots', which the real one matches
+
+
+def test_a_netflood_log_is_verified_by_re_execution(tmp_path):
+    good = run(tmp_path, "n", path="scenarios/line.toml", protocol="netflood")
+    v = replay.verify(good)
+    assert v.ok, ([str(d) for d in v.divergences[:3]], v.metric_diffs[:3])
+    assert v.reexecuted["frames"] > 0 and v.receptions > 0 and v.summary_checked
+    from node.wire import encode_rx
+
+    def change(topic, node, data):
+        if topic == "rx" and node == 3:
+            n, entries = decode_rx(data)
+            if entries:
+                t, k, s = entries[0]
+                entries[0] = (t, int(Rx.COLLISION) if k != Rx.COLLISION else int(Rx.RX), ())
+                return encode_rx(n, entries)
+        return data
+
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, change)
+    v = replay.verify(bad, summary_path=None)
+    assert [d.node for d in v.divergences] == [3] and "reception" in v.divergences[0].what

@@ -162,7 +162,7 @@ def test_kill_restart_partition_heal_on_the_line_over_processes_equal_inproc(tmp
     from analysis import replay
 
     v = replay.verify(tmp_path / "z" / "run.mcap")
-    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3])
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
 
 
 def test_a_robot_dead_before_the_start_barrier_does_not_hold_the_others(tmp_path):
@@ -204,7 +204,7 @@ def test_a_killed_robot_process_started_again_rejoins(tmp_path, scenario_file, m
     from analysis import replay
 
     v = replay.verify(tmp_path / "z" / "run.mcap")
-    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3])
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
 
 
 def test_moving_radios_over_processes_equal_inproc(tmp_path):
@@ -220,7 +220,7 @@ def test_moving_radios_over_processes_equal_inproc(tmp_path):
     from analysis import replay
 
     v = replay.verify(tmp_path / "z" / "run.mcap")
-    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3])
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
 
 
 def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_path, scenario_file):
@@ -290,7 +290,7 @@ def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_pat
     from analysis import replay
 
     v = replay.verify(tmp_path / "z" / "run.mcap")
-    assert v.receptions and not v.mismatches and not v.metric_diffs, (v.mismatches[:3], v.metric_diffs[:3])
+    assert v.receptions and v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
     assert v.malformed >= len(bad_events) + len(bad_results)  # recorded, and dropped by the verifier too
 
 

@@ -444,7 +444,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 if ev.get("kind") == "neighbour_back" and ev.get("neighbour") == node and not ev.get("refused") \
                         and a in robot.neighbours and a not in robot.shim.live:
                     log.info("robot %d: neighbour %d took it back late; taking it back too", node, a)
-                    robot.peer_back(a)
+                    robot.peer_back(a, fresh=False)
             elif kind == ACK:
                 state["acked"] = True
             elif kind == HISTORY:

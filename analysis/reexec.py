@@ -1,0 +1,427 @@
+"""Re-execution: every robot of a logged run run again, and its every output checked bit for bit.
+
+The robots are sans-I/O and deterministic (:mod:`node.robot`): what one does follows from the
+scenario, its seed and the air records of its neighbours alone. So a log can be checked not
+only for what the robots heard (:func:`analysis.replay.verify` recomputes every reception) but
+for what they *did*: each robot is built again from the run's scenario and fed, as a transport
+would, its neighbours' recorded air records, and everything it outputs is compared with what
+the log holds under its name:
+
+- every frame it transmitted (tick, bytes, position, power): a frame the robot did not send, or
+  one it sent differently, is a forgery or a fault;
+- every reception it reported (tick, outcome, senders);
+- every protocol event (round starts, ends, allocations...), in order;
+- its final result, field by field (fields describing the transport, such as how many
+  messages it was handed, are left out: :data:`TRANSPORT_FIELDS`).
+
+A robot process killed mid-run is re-executed up to where its records stop, and one started
+again (``mrta node --rejoin``) from the tick it joined at. What the transport told a robot
+(a neighbour lost, taken back) is in the robot's own events; they are replayed at the ticks
+they name: a neighbour lost at tick ``a`` is fed up to ``a`` and then declared gone, one taken
+back at ``b`` is waited for from ``b`` on. Where the log lacks records a robot needs, the
+re-execution of that robot stops there: a divergence, unless the log itself ends early.
+The first divergence of each robot is reported with its tick.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import multiprocessing
+import os
+import sys
+from dataclasses import dataclass, field
+
+from node.robot import Robot
+from node.scenario import Scenario
+from node.wire import HORIZON_END, OFF, TX, AirRecord, decode_air, decode_event, decode_result, decode_rx
+
+# events a robot's transport makes (not its protocol): inputs to the re-execution, not outputs
+TRANSPORT_EVENTS = frozenset({"neighbour_lost", "neighbour_back", "malformed", "sigkill"})
+# result fields that count what the transport did (messages handed, duplicates, subscriptions),
+# not what the robot decided
+FEED_AHEAD = 1 << 16  # ticks of a neighbour's records offered at a time past the tick needed
+TRANSPORT_FIELDS = frozenset({"malformed", "received", "duplicates", "watched", "realtime", "lost_neighbours"})
+
+
+@dataclass
+class Divergence:
+    tick: int
+    node: int
+    what: str
+
+    def __str__(self) -> str:
+        return f"tick {self.tick} robot {self.node}: {self.what}"
+
+
+@dataclass
+class Process:
+    """One OS process of a robot, as its log shows it."""
+    node: int
+    records: list[AirRecord] = field(default_factory=list)  # in log order, each starting where the last ended
+    foreign: list[AirRecord] = field(default_factory=list)  # records under its name that do not follow on
+    rx: list[tuple[int, int, tuple[int, ...]]] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)
+    join: int | None = None  # a rejoined process: the tick it joined at
+
+    @property
+    def reach(self) -> int:
+        return max((r.horizon for r in self.records), default=0)
+
+    @property
+    def finished(self) -> bool:
+        return any(r.horizon >= HORIZON_END for r in self.records)
+
+
+class _Source:
+    """A process's air records in tick order (the first of two with the same tick, as a shim takes it)."""
+
+    def __init__(self, records: list[AirRecord]):
+        seen: dict[int, AirRecord] = {}
+        for r in records:
+            seen.setdefault(r.tick, r)
+        self.records = sorted(seen.values(), key=lambda r: r.tick)
+        self.ticks = [r.tick for r in self.records]
+
+    def start(self, cover: int) -> int:
+        """Index of the first record that covers ``cover`` or starts after it."""
+        i = bisect.bisect_right(self.ticks, cover) - 1
+        return i + 1 if i < 0 or self.records[i].horizon <= cover else i
+
+
+@dataclass
+class Reexecution:
+    processes: int = 0
+    divergences: list[Divergence] = field(default_factory=list)
+    results: dict[int, dict] = field(default_factory=dict)  # re-executed results of robots that finished
+    checked: dict[str, int] = field(default_factory=lambda: {"frames": 0, "receptions": 0, "events": 0, "results": 0})
+    incomplete: list[str] = field(default_factory=list)  # robots the log let re-execute only in part
+
+
+def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict[int, list[dict]]]:
+    """Split each robot's messages into its processes; results apart, per robot.
+
+    A robot's records, in the order it published them, tile its ticks: each starts where the
+    one before ended. A record that does not is foreign (kept apart, flagged), except the first
+    of a rejoined process: the silence it promises from tick 0 on (``join_at(start, 0)``),
+    followed by a record from ``start`` on. Reception reports and events belong to the process
+    that was running when they were logged. Events and results are checked as the launcher
+    checks them (:func:`node.wire.decode_event`, :func:`~node.wire.decode_result`)."""
+    n, end_tick, rounds = sc.n, sc.chaos.end_tick, sc.chaos.rounds
+    air: dict[int, list] = {k: [] for k in range(n)}
+    rx: dict[int, list] = {k: [] for k in range(n)}
+    events: dict[int, list] = {k: [] for k in range(n)}
+    results: dict[int, list[dict]] = {}
+    for i, m in enumerate(messages):
+        if not 0 <= m.node < n:
+            continue
+        try:
+            if m.topic == "air":
+                rec = decode_air(m.data, expect_node=m.node)
+                if rec.horizon <= end_tick or rec.horizon == HORIZON_END:  # (else malformed: no robot took it)
+                    air[m.node].append((i, rec))
+            elif m.topic == "rx":
+                node, entries = decode_rx(m.data)
+                if node == m.node:
+                    rx[m.node].append((i, [(t, int(k), tuple(s)) for t, k, s in entries]))
+            elif m.topic == "event":
+                events[m.node].append((i, decode_event(m.data, n, m.node)))
+            elif m.topic == "result":
+                results.setdefault(m.node, []).append(decode_result(m.data, n, rounds, m.node))
+        except (ValueError, TypeError):
+            continue  # malformed: counted by the verifier's own pass
+    procs: dict[int, list[Process]] = {}
+    for k in range(n):
+        cur = Process(k)
+        ps, starts = [cur], [0]
+        expected = 0
+        recs = air[k]
+        for x, (i, rec) in enumerate(recs):
+            if rec.tick == expected:
+                cur.records.append(rec)
+                expected = rec.horizon
+            elif rec.tick == 0 and rec.action == OFF and cur.records and \
+                    (x + 1 == len(recs) or recs[x + 1][1].tick == rec.horizon):
+                cur = Process(k, join=rec.horizon)  # a new process, silent over [0, start)
+                cur.records.append(rec)
+                ps.append(cur)
+                starts.append(i)
+                expected = rec.horizon
+            else:
+                cur.foreign.append(rec)
+        for i, entries in rx[k]:
+            ps[bisect.bisect_right(starts, i) - 1].rx.extend(entries)
+        for i, ev in events[k]:
+            ps[bisect.bisect_right(starts, i) - 1].events.append(ev)
+        procs[k] = ps
+    return procs, results
+
+
+def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int | None = None) -> Reexecution:
+    """Re-execute every robot process of a log of scenario ``sc``; see the module's docstring.
+    ``workers``: processes to spread the robots over (default: one per core; each robot's
+    re-execution is independent of the others')."""
+    n = sc.n
+    procs, results = processes_of(messages, sc)
+    sources = {j: [_Source(p.records) for p in ps] for j, ps in procs.items()}
+    workers = min(workers or os.cpu_count() or 1, n)
+    # (forked workers share the decoded log; never fork a process that holds a Zenoh session)
+    if workers > 1 and "zenoh" not in sys.modules and "fork" in multiprocessing.get_all_start_methods():
+        global _SHARED
+        _SHARED = (sc, procs, results, sources, truncated)
+        try:
+            with multiprocessing.get_context("fork").Pool(workers) as pool:
+                parts = pool.map(_robots, [range(w, n, workers) for w in range(workers)])
+        finally:
+            _SHARED = None
+        out = Reexecution()
+        for part in parts:
+            out.processes += part.processes
+            out.divergences += part.divergences
+            out.results.update(part.results)
+            out.incomplete += part.incomplete
+            for key, c in part.checked.items():
+                out.checked[key] += c
+        out.divergences.sort(key=lambda d: (d.node, d.tick))
+        return out
+    return _robots(range(n), (sc, procs, results, sources, truncated))
+
+
+_SHARED = None  # what forked workers re-execute from
+
+
+def _robots(nodes, shared=None) -> Reexecution:
+    sc, procs, results, sources, truncated = shared or _SHARED
+    out = Reexecution()
+    positions, neighbours = sc.positions(), sc.interference_neighbours()
+    for k in nodes:
+        for i, p in enumerate(procs[k]):
+            if not p.records and not p.events and i == 0 and not results.get(k):
+                out.incomplete.append(f"robot {k}: nothing in the log")
+                continue
+            out.processes += 1
+            last = i == len(procs[k]) - 1
+            _Run(sc, k, p, sources, positions, neighbours, out, truncated,
+                 results.get(k, []) if last else []).go()
+    return out
+
+
+class _Run:
+    def __init__(self, sc, k, proc: Process, sources, positions, neighbours, out: Reexecution, truncated: bool,
+                 recorded_results: list[dict]):
+        self.sc, self.k, self.proc, self.out, self.truncated = sc, k, proc, out, truncated
+        self.recorded_results = recorded_results
+        self.robot = Robot(sc, k, positions, neighbours)
+        shim, drain = self.robot.shim, self.robot.shim.drain
+        self.tx: list[tuple] = []
+
+        def drained() -> list[AirRecord]:  # the robot's own records, before they are encoded
+            recs = drain()
+            self.tx += [(r.tick, r.frame, r.x_m, r.y_m, r.tx_power_dbm) for r in recs if r.action == TX]
+            return recs
+
+        shim.drain = drained
+        if proc.join is not None:
+            self.robot.shim.join_at(proc.join, 0)
+        # which process of each neighbour feeds this one: the one running when it started
+        start = proc.join or 0
+        self.src: dict[int, int] = {}
+        for j in self.robot.neighbours:
+            ps = sources[j]
+            self.src[j] = next((x for x, s in enumerate(ps) if s.records and s.records[-1].horizon > start), 0)
+        self.sources = sources
+        # what the transport told this robot about each neighbour, as stops in feeding it:
+        # (tick fed up to, "gone" | "back", tick taken back at, a new process?)
+        told: dict[int, list[tuple[str, int, bool]]] = {}
+        for ev in proc.events:
+            kind, j, t = ev.get("kind"), ev.get("neighbour"), ev.get("tick")
+            if kind in ("neighbour_lost", "neighbour_back") and type(j) is int and type(t) is int \
+                    and not ev.get("refused") and j in self.src:
+                told.setdefault(j, []).append((kind, t, ev.get("fresh", True)))
+        self.stops: dict[int, list[tuple[int, str, int, bool]]] = {}
+        for j, seq in told.items():
+            stops = self.stops[j] = []
+            x = 0
+            while x < len(seq):
+                kind, t, fresh = seq[x]
+                if kind == "neighbour_lost" and x + 1 < len(seq) and seq[x + 1][0] == "neighbour_back":
+                    # lost at t, back at b: fed up to the earlier (a robot behind takes it back
+                    # before its records end), silent in between
+                    b, fresh = seq[x + 1][1], seq[x + 1][2]
+                    stops.append((min(t, b), "back", b, fresh))
+                    x += 2
+                else:
+                    stops.append((t, "gone" if kind == "neighbour_lost" else "back", t, fresh))
+                    x += 1
+        self.rx: list[tuple] = []
+        self.events: list[dict] = []
+        self.result: dict | None = None
+
+    # --- feeding, as a transport would -------------------------------------------------------
+    def _feed(self, j: int, need: int) -> bool:
+        """Offer neighbour ``j``'s records until they cover tick ``need`` (and some way beyond), never past the next
+        thing the transport told this robot about ``j``, which is done once they reach it.
+        Returns whether anything changed."""
+        shim, stops = self.robot.shim, self.stops.get(j)
+        cover = shim.cover.get(j, need)
+        limit = stops[0][0] if stops else None
+        if limit is not None and cover >= limit and need >= limit:  # (the robot got there: as it was told then)
+            _at, kind, b, fresh = stops.pop(0)
+            if kind == "gone":
+                self.robot.peer_gone(j)
+                return True
+            if b > cover:  # dead from ``cover`` until taken back at ``b``: silent, for this robot
+                x, y, p = self._last(j)
+                shim.offer(AirRecord(j, cover, b, OFF, None, x, y, p))
+            shim.back(j, b)
+            self.robot.lost.pop(j, None)
+            if fresh:  # taken back as a new process (not a late grant of the same one)
+                self.src[j] = min(self.src[j] + 1, len(self.sources[j]) - 1)
+            return True
+        if j not in shim.live:
+            return False
+        s = self.sources[j][self.src[j]]
+        i = s.start(cover)
+        # (ahead of the need, in one go: a robot's step then runs as far as the others allow)
+        upto = need + FEED_AHEAD
+        while i < len(s.records) and shim.cover.get(j, need) <= upto:
+            r = s.records[i]
+            if limit is not None:
+                if r.tick >= limit:
+                    break
+                if r.horizon > limit:
+                    r = r._replace(horizon=limit)
+            shim.offer(r)
+            i += 1
+        fed = shim.cover.get(j, need) != cover  # (a record the shim refused changes nothing)
+        if limit is not None and shim.cover.get(j, need) >= limit and need >= limit:
+            return self._feed(j, need) or fed
+        return fed
+
+    def _last(self, j: int) -> tuple[float, float, float]:
+        s = self.sources[j][self.src[j]]
+        r = s.records[-1] if s.records else None
+        return (r.x_m, r.y_m, r.tx_power_dbm) if r else (0.0, 0.0, 0.0)
+
+    def _collect(self, outputs) -> None:
+        for topic, data in outputs:
+            if topic == "rx":
+                self.rx.extend((t, int(kd), tuple(s)) for t, kd, s in decode_rx(data)[1])
+            elif topic == "event":
+                ev = json.loads(data)
+                if ev.get("kind") not in TRANSPORT_EVENTS:
+                    self.events.append(ev)
+            elif topic == "result":
+                self.result = json.loads(data)
+
+    def go(self) -> None:
+        robot, shim, proc = self.robot, self.robot.shim, self.proc
+        # a process that died stops where its records stop; one that ran to the end, at the end
+        stop = None if proc.finished else proc.reach
+        stalled = None
+        while True:
+            outputs = robot.advance()
+            self._collect(outputs)
+            if robot.done or (stop is not None and shim.tick >= stop):
+                break
+            if outputs or robot.progressed:
+                continue
+            need = shim.tick
+            waiting = sorted(shim.waiting_for() | set(shim.gaps))
+            if not any(self._feed(j, need) for j in waiting):
+                stalled = (need, waiting)
+                break
+        self._compare(stalled, stop)
+
+    # --- comparing ---------------------------------------------------------------------------
+    def _flag(self, tick: int, what: str) -> None:
+        self.out.divergences.append(Divergence(tick, self.k, what))
+
+    def _compare(self, stalled, stop) -> None:
+        proc, robot, k = self.proc, self.robot, self.k
+        reached = robot.shim.tick if not robot.done else HORIZON_END
+        if stalled is not None:
+            need, waiting = stalled
+            why = (f"re-execution stops: it needs the records of robot(s) {waiting} for tick {need}, "
+                   "which the log does not hold")
+            if self.truncated:
+                self.out.incomplete.append(f"robot {k}: {why} (the log ends early)")
+            else:
+                self._flag(need, why)
+        # what both got to: everything a complete process did, else up to where either stopped
+        upto = min(reached, proc.reach) if not (robot.done and proc.finished) else HORIZON_END
+        for r in proc.foreign:  # (every one: a forged record is flagged however well it is made)
+            self._flag(r.tick, f"a record of ticks [{r.tick}, {r.horizon}) that does not follow on from the robot's "
+                               f"others: not published by it in this order (forged or replayed)")
+        rec_tx = [(r.tick, r.frame, r.x_m, r.y_m, r.tx_power_dbm) for r in proc.records if r.action == TX]
+        mine = [t for t in self.tx if t[0] < upto]
+        theirs = [t for t in rec_tx if t[0] < upto]
+        self.out.checked["frames"] += len(theirs)
+        if mine != theirs:
+            i = next((x for x, (a, b) in enumerate(zip(mine, theirs)) if a != b), min(len(mine), len(theirs)))
+            a = mine[i] if i < len(mine) else None
+            b = theirs[i] if i < len(theirs) else None
+            tick = min(x[0] for x in (a, b) if x is not None)
+            if b is None or (a is not None and a[0] > b[0]):
+                what = f"the log holds a frame the robot did not send ({len(b[1])} bytes)"
+            elif a is None or a[0] < b[0]:
+                what = f"the robot sent a frame the log does not hold ({len(a[1])} bytes)"
+            elif a[1] != b[1]:
+                what = f"the logged frame differs from the one the robot sent (bytes {_first_diff(a[1], b[1])})"
+            else:
+                what = f"the logged frame's position or power differs: {b[2:]} logged, {a[2:]} re-executed"
+            self._flag(tick, what)
+        complete = robot.done and proc.finished
+        self._prefix("reception", [e for e in self.rx if e[0] < upto], [e for e in proc.rx if e[0] < upto],
+                     complete, lambda e: e[0], "receptions")
+        rec_events = [e for e in proc.events if e.get("kind") not in TRANSPORT_EVENTS]
+        mine_ev = self.events if complete else [e for e in self.events if _tick(e) < upto]
+        theirs_ev = rec_events if complete else [e for e in rec_events if _tick(e) < upto]
+        self._prefix("event", mine_ev, theirs_ev, complete, _tick, "events")
+        if self.result is not None and complete:
+            # (what the transport counted is the run's: taken from the result the launcher kept)
+            kept = self.recorded_results[0] if self.recorded_results else {}
+            self.out.results[k] = {**self.result, **{f: kept[f] for f in TRANSPORT_FIELDS if f in kept}}
+        for r in self.recorded_results:
+            self.out.checked["results"] += 1
+            if self.result is None:
+                self._flag(reached, "the log holds a result of a robot whose re-execution did not finish")
+                continue
+            from .replay import _compare
+
+            diffs = _compare({a: b for a, b in r.items() if a not in TRANSPORT_FIELDS},
+                             {a: b for a, b in self.result.items() if a not in TRANSPORT_FIELDS})
+            if set(self.result) - set(r) - TRANSPORT_FIELDS:
+                diffs.append(f"fields {sorted(set(self.result) - set(r) - TRANSPORT_FIELDS)} missing")
+            if diffs:
+                self._flag(robot.shim.end_tick, f"the logged result differs from the re-executed one: "
+                                                f"{'; '.join(diffs[:3])}" + (" ..." if len(diffs) > 3 else ""))
+
+    def _prefix(self, what, mine, theirs, complete, tick_of, counter) -> None:
+        """``theirs`` (logged) must equal ``mine`` (re-executed), or be a prefix of it where the
+        logged process died or the log ends (its last batch was never published)."""
+        self.out.checked[counter] += len(theirs)
+        if mine == theirs or (not complete and mine[:len(theirs)] == theirs):
+            return
+        i = next((x for x, (a, b) in enumerate(zip(mine, theirs)) if a != b), min(len(mine), len(theirs)))
+        a = mine[i] if i < len(mine) else None
+        b = theirs[i] if i < len(theirs) else None
+        tick = min(tick_of(x) for x in (a, b) if x is not None)
+        self._flag(tick, f"{what} {i}: logged {_show(b)}, re-executed {_show(a)}")
+
+
+def _tick(ev: dict) -> int:
+    t = ev.get("tick")
+    return t if type(t) is int else -1
+
+
+def _show(x) -> str:
+    if x is None:
+        return "nothing"
+    s = json.dumps(x, default=str) if isinstance(x, dict) else repr(x)
+    return s if len(s) <= 160 else s[:157] + "..."
+
+
+def _first_diff(a: bytes, b: bytes) -> str:
+    i = next((x for x, (p, q) in enumerate(zip(a, b)) if p != q), min(len(a), len(b)))
+    return f"from {i} of {len(b)} logged / {len(a)} sent"
