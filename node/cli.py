@@ -65,6 +65,8 @@ def run(
     restart: list[str] = typer.Option([], "--restart", help="Start a killed robot's process again (mrta node --rejoin) "
                                       "when the fleet starts round R (K@R; zenoh transport)."),
     realtime: bool = typer.Option(False, "--realtime", help="Robots pace ticks to the wall clock (as robocars do)."),
+    secure: bool = typer.Option(False, "--secure", help="zenoh: TLS, a random password per robot and per-robot access "
+                                "control (made in OUT/secure)."),
     protocol: Optional[str] = typer.Option(None, "--protocol", help="chaos (default) or netflood (override)."),
     strategy: Optional[str] = typer.Option(None, "--strategy", help="dbta, dbta1..dbta5, ibta, aata (override)."),
     tasks: Optional[int] = typer.Option(None, "--tasks", help="Override tasks.count."),
@@ -84,6 +86,8 @@ def run(
 
     if transport not in TRANSPORTS:
         _fail(f"--transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}")
+    if secure and transport != "zenoh":
+        _fail("--secure: a secured run is a zenoh run (robots in their own processes); drop --transport inproc")
     sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern, protocol=protocol,
                    mobility=mobility)
     if sc.protocol == "netflood" and sc.chaos.app == "alloc" and sc.allocation.kind == "aata":
@@ -115,7 +119,8 @@ def run(
             _fail("--restart: expected ROBOT@ROUND (e.g. 3@5)")
         try:
             summary = launch(sc, RunOptions(out=out, transport=transport, kill=_parse_kill(kill, sc.n, rounds=sc.chaos.rounds),
-                                            restart=restarts, realtime=realtime, on_progress=show))
+                                            restart=restarts, realtime=realtime, on_progress=show,
+                                            secure=secure))
         except (ValueError, BusError) as e:
             _fail(str(e))
     table = Table(title=f"{summary['scenario']} - {summary['robots']} robots, seed {summary['seed']}, "
@@ -167,7 +172,7 @@ def record(ctx: typer.Context) -> None:
 @app.command()
 def replay(
     log_file: Path = typer.Argument(..., help="A run's MCAP log."),
-    verify: bool = typer.Option(False, "--verify", help="Recompute every reception and the summary; exit 1 on any mismatch."),
+    verify: bool = typer.Option(False, "--verify", help="Recompute every reception, re-execute every robot and check all it sent, recompute the summary; exit 1 on any difference."),
     summary: Optional[Path] = typer.Option(None, "--summary", help="summary.json to compare (default: beside the log)."),
     publish: bool = typer.Option(False, "--publish", help="Put the recorded traffic back on a Zenoh bus."),
     speed: float = typer.Option(1.0, "--speed", help="With --publish: times real time (0 = as fast as possible)."),
@@ -198,6 +203,14 @@ def replay(
             console.print(f"  [red]mismatch[/] {m}")
         if len(v.mismatches) > 50:
             console.print(f"  ... and {len(v.mismatches) - 50} more")
+        rx = v.reexecuted
+        console.print(f"re-execution of {rx.get('processes', 0)} robot processes: {rx.get('frames', 0)} frames, "
+                      f"{rx.get('receptions', 0)} receptions, {rx.get('events', 0)} events and "
+                      f"{rx.get('results', 0)} results checked; {len(v.divergences)} robots diverge")
+        for d in v.divergences[:50]:
+            console.print(f"  [red]diverges[/] {d}")
+        for why in v.incomplete[:20]:
+            console.print(f"  [yellow]partly[/] {why}")
         if v.summary_checked:
             console.print(f"summary: {len(v.metric_diffs)} differences from the log")
             for d in v.metric_diffs[:50]:
@@ -259,16 +272,27 @@ def compose(
 
 @app.command("secure-config")
 def secure_config_cmd(
-    robots: int = typer.Option(25, "--robots"),
-    out_dir: Path = typer.Option(Path("broker-configs"), "--out-dir"),
+    robots: int = typer.Option(25, "--robots", help="Robots to make logins for (robot0 .. robotN-1, and recorder)."),
+    out_dir: Path = typer.Option(Path("secure"), "-o", "--out", help="Folder to write (made private, mode 0700)."),
+    host: list[str] = typer.Option([], "--host", help="Name or address robots reach the router by (repeatable; "
+                                   "default: localhost, 127.0.0.1 and router, the compose service)."),
+    listen: str = typer.Option("tls/0.0.0.0:7447", "--listen", help="The router's TLS endpoint."),
+    force: bool = typer.Option(False, "--force", help="Replace the passwords and certificates of an existing folder."),
 ) -> None:
-    """Write broker-configs/secure.json5 (auth + access control) and secure-users.txt for N robots."""
-    from .deploy import secure_text, secure_users
+    """Write a secured deployment: TLS certificates, a random password per robot, router and client configs."""
+    from .secure import write_material
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "secure.json5").write_text(secure_text(robots))
-    (out_dir / "secure-users.txt").write_text(secure_users(robots))
-    typer.echo(f"wrote {out_dir / 'secure.json5'} and {out_dir / 'secure-users.txt'} ({robots} robots)")
+    if robots < 1:
+        _fail(f"--robots: expected at least 1, got {robots}")
+    if (out_dir / "users.txt").exists() and not force:
+        _fail(f"{out_dir} already holds passwords and certificates; give --force to replace them")
+    if not listen.startswith("tls/"):
+        _fail(f"--listen: expected a tls/HOST:PORT endpoint, got {listen!r}")
+    m = write_material(out_dir, robots, hosts=host or ["localhost", "127.0.0.1", "router"], listen=listen)
+    typer.echo(f"wrote {m.folder}: router.json5, users.txt, ca.pem, router-cert.pem, router-key.pem and a client "
+               f"config per user ({robots} robots + recorder)\n"
+               f"router:  mrta router --config {m.router_config}\n"
+               f"robot k: mrta node SCENARIO --id K --connect tls/HOST:7447 --config {m.folder}/robotK.json5")
 
 
 @app.command()

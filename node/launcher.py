@@ -65,6 +65,7 @@ class RunOptions:
     router_config: Path | None = None
     listen: str | None = None  # the embedded router's endpoint (default: a free loopback port)
     users: Path | None = None  # user:password file: robot k logs in as robot<k>, the recorder as recorder
+    secure: bool = False  # TLS, random passwords and per-robot access control, made in <out>/secure (node.secure)
     realtime: bool = False  # robots pace ticks to the wall clock (and drive: cmd/pose topics)
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed (-1: at once)
     restart: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is started again (--rejoin)
@@ -294,7 +295,15 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     endpoint = opts.listen or f"tcp/127.0.0.1:{free_port()}"
-    router_file = opts.router_config or (BROKER_CONFIGS / "embedded.json5")
+    material = None
+    if opts.secure:  # certificates and passwords made for this run, kept in its folder
+        from .secure import tls_endpoint, write_material
+
+        endpoint = tls_endpoint(endpoint)
+        material = write_material(out / "secure", scenario.n, listen=endpoint)
+        router_file = material.router_config
+    else:
+        router_file = opts.router_config or (BROKER_CONFIGS / "embedded.json5")
     conf = make_config("router", listen=[endpoint], file=router_file if router_file.exists() else None)
     if opts.users:  # the router checks logins against the same file
         conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(opts.users)))
@@ -328,6 +337,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
             creds = _read_users(opts.users) if opts.users else {}
 
             def login(user: str) -> list[str]:
+                if material is not None:  # (a config file: no password on a command line)
+                    return ["--config", str(material.client_config(user))]
                 return ["--user", user, "--password", creds[user]] if user in creds else []
 
             recorder = subprocess.Popen(
