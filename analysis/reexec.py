@@ -59,7 +59,7 @@ class Process:
     """One OS process of a robot, as its log shows it."""
     node: int
     records: list[AirRecord] = field(default_factory=list)  # in log order, each starting where the last ended
-    foreign: list[AirRecord] = field(default_factory=list)  # records under its name that do not follow on
+    foreign: list[tuple[int, AirRecord]] = field(default_factory=list)  # (log index, record) under its name that do not follow on
     rx: list[tuple[int, int, tuple[int, ...]]] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
     join: int | None = None  # a rejoined process: the tick it joined at
@@ -96,6 +96,7 @@ class Reexecution:
     results: dict[int, dict] = field(default_factory=dict)  # re-executed results of robots that finished
     checked: dict[str, int] = field(default_factory=lambda: {"frames": 0, "receptions": 0, "events": 0, "results": 0})
     incomplete: list[str] = field(default_factory=list)  # robots the log let re-execute only in part
+    foreign: set[int] = field(default_factory=set)  # log indices of records that do not follow on from their robot's others
 
 
 def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict[int, list[dict]]]:
@@ -148,7 +149,7 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
                 starts.append(i)
                 expected = rec.horizon
             else:
-                cur.foreign.append(rec)
+                cur.foreign.append((i, rec))
         for i, entries in rx[k]:
             ps[bisect.bisect_right(starts, i) - 1].rx.extend(entries)
         for i, ev in events[k]:
@@ -164,6 +165,7 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
     n = sc.n
     procs, results = processes_of(messages, sc)
     sources = {j: [_Source(p.records) for p in ps] for j, ps in procs.items()}
+    foreign = {i for ps in procs.values() for p in ps for i, _r in p.foreign}
     workers = min(workers or os.cpu_count() or 1, n)
     # (forked workers share the decoded log; never fork a process that holds a Zenoh session)
     if workers > 1 and "zenoh" not in sys.modules and "fork" in multiprocessing.get_all_start_methods():
@@ -183,8 +185,11 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
             for key, c in part.checked.items():
                 out.checked[key] += c
         out.divergences.sort(key=lambda d: (d.node, d.tick))
+        out.foreign = foreign
         return out
-    return _robots(range(n), (sc, procs, results, sources, truncated))
+    out = _robots(range(n), (sc, procs, results, sources, truncated))
+    out.foreign = foreign
+    return out
 
 
 _SHARED = None  # what forked workers re-execute from
@@ -350,7 +355,7 @@ class _Run:
                 self._flag(need, why)
         # what both got to: everything a complete process did, else up to where either stopped
         upto = min(reached, proc.reach) if not (robot.done and proc.finished) else HORIZON_END
-        for r in proc.foreign:  # (every one: a forged record is flagged however well it is made)
+        for _i, r in proc.foreign:  # (every one: a forged record is flagged however well it is made)
             self._flag(r.tick, f"a record of ticks [{r.tick}, {r.horizon}) that does not follow on from the robot's "
                                f"others: not published by it in this order (forged or replayed)")
         rec_tx = [(r.tick, r.frame, r.x_m, r.y_m, r.tx_power_dbm) for r in proc.records if r.action == TX]

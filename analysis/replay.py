@@ -73,6 +73,7 @@ class Verification:
     divergences: list[Divergence] = field(default_factory=list)  # re-execution (analysis.reexec)
     reexecuted: dict = field(default_factory=dict)  # what re-execution checked: frames, receptions, events, results
     incomplete: list[str] = field(default_factory=list)  # robots a truncated log let re-execute in part only
+    foreign: set[int] = field(default_factory=set)  # log indices of air records that do not follow on (flagged)
 
     @property
     def ok(self) -> bool:
@@ -112,13 +113,19 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     lost: dict[int, dict[int, list]] = defaultdict(dict)  # robot -> neighbour -> [from, to) not heard
     results: dict[int, dict] = {}
     n, rounds = sc.n, sc.chaos.rounds
-    for m in log.messages:
+    # every robot run again first: it also tells which records do not follow on from their
+    # robot's others (forged or replayed), which no robot's reception is checked against
+    rex = reexecute(sc, log.messages, truncated=bool(log.truncated))
+    foreign = v.foreign = rex.foreign
+    for i, m in enumerate(log.messages):
         v.records += 1
         try:
             if not 0 <= m.node < n:
                 raise Malformed(f"a message of robot {m.node}, not in this run")
             if m.topic == "air":
                 rec = decode_air(m.data, expect_node=m.node)
+                if foreign and i in foreign:
+                    continue
                 if rec.horizon > sc.chaos.end_tick and rec.horizon != HORIZON_END:
                     raise Malformed(f"record promising ticks up to {rec.horizon}, past the run's end")
                 pos[rec.node].append((rec.tick, rec.x_m, rec.y_m))
@@ -171,7 +178,6 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     for node, ticks in tx_ticks.items():
         for tick in ticks:
             stats[(round_of(tick), node)]["tx"] += 1
-    rex = reexecute(sc, log.messages, truncated=bool(log.truncated))
     v.divergences, v.incomplete = rex.divergences, rex.incomplete
     v.reexecuted = {**rex.checked, "processes": rex.processes}
     if not synchronous:

@@ -143,6 +143,19 @@ def run(
                     f"(start-up {t.get('startup_s')} s, {t.get('active_ticks_per_s')} active ticks/s); "
                     f"dead robots: {summary['dead'] or 'none'}; malformed records: {summary['malformed']}")
     Console().print(f"wrote {out / 'run.mcap'} and {out / 'summary.json'}")
+    rejected = summary.get("bus_rejects") or {}
+    if rejected:
+        Console(stderr=True).print(
+            "[yellow]warning[/]: messages not from this run's robots were on the bus and dropped: "
+            + ", ".join(f"{sum(v.values())} {k}" for k, v in rejected.items()) + " (bus_rejects in summary.json)")
+    conflicts = sorted(int(k) for k in rejected.get("result (conflicting)", {}))
+    if conflicts:
+        Console(stderr=True).print(
+            f"[red]error[/]: robots {conflicts} had two different well-formed results on the bus: someone else "
+            "published under their keys, and the summary holds whichever came first. `mrta replay "
+            f"{out / 'run.mcap'} --verify` re-executes the robots and names the forged ones; `--secure` runs keep "
+            "anyone but robot k from publishing as robot k")
+        raise typer.Exit(1)
     if summary.get("recorder_exit_code") not in (0, None):
         Console(stderr=True).print(f"error: the recorder ended with exit code {summary['recorder_exit_code']}: "
                                    f"the log may be incomplete (see {out / 'logs' / 'recorder.log'})")

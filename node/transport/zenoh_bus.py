@@ -557,7 +557,8 @@ def _result_ok(data: bytes, scenario: Scenario, k: int) -> bool:
 
 
 def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, meta: dict[str, str]) -> int:
-    """Body of ``mrta record``: write every message of the run until each robot finished or died."""
+    """Body of ``mrta record``: write every message of the run until every robot's process ended
+    (its liveliness token went: finished and acknowledged, or died)."""
     from ..recorder import McapRecorder  # not imported by robots: mcap pulls in importlib.metadata
 
     prefix = f"mrta/{run_id}"
@@ -571,7 +572,6 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     pending = set(range(scenario.n))
-    recorded: set[int] = set()
     try:
         with open_session(conf) as session:
             sub = session.declare_subscriber(
@@ -617,20 +617,20 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                     continue
                 if kind == MSG:
                     written = write(key, payload)
-                    # only a robot's own, well-formed result ends its part of the log (anyone on
-                    # the bus can publish bytes under result/<k>); everything is recorded anyway
+                    # a well-formed result is acknowledged (its robot leaves once it has the
+                    # ack), but does not end the robot's part of the log: anyone on an open bus
+                    # can publish a well-formed result under result/<k>. The robot's liveliness
+                    # token going does (it leaves only after its result was acknowledged)
                     if written is not None and written[0] == "result" and _result_ok(payload[0], scenario, written[1]):
-                        pending.discard(written[1])
-                        recorded.add(written[1])
                         session.put(f"{prefix}/ack/{written[1]}", b"1",
                                     congestion_control=zenoh.CongestionControl.BLOCK)
                 elif kind == GONE:
                     k = _robot_of(key)
                     if k is not None:
                         pending.discard(k)
-                elif kind == ALIVE:  # a robot started again after it died: wait for its result too
+                elif kind == ALIVE:  # (a robot started again after it died: wait for it too)
                     k = _robot_of(key)
-                    if k is not None and k not in recorded:
+                    if k is not None:
                         pending.add(k)
             gc.enable()
             sub.undeclare()
