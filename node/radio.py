@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from functools import lru_cache
 from typing import NamedTuple, Sequence
 
 from . import rng
@@ -126,10 +125,35 @@ def _shadowing_db(model: RadioModel, seed: int, a: int, b: int) -> float:
     return model.shadowing_sigma_db * math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@lru_cache(maxsize=1 << 16)
+LINK_CACHE_MAX = 1 << 16
+_link_caches: dict[tuple[RadioModel, int], dict] = {}
+
+
+def _links(model: RadioModel, seed: int) -> dict:
+    """The memo of :func:`link` for one model and seed, keyed by the pair's ids, positions and
+    power (hashing the model once per reception instead of once per transmission: the model's
+    hash and equality were a tenth of a replay's time)."""
+    c = _link_caches.get((model, seed))
+    if c is None or len(c) > LINK_CACHE_MAX:
+        if c is None and len(_link_caches) >= 4:  # (a sweep runs many seeds in one process)
+            _link_caches.clear()
+        c = _link_caches[(model, seed)] = {}
+    return c
+
+
 def link(model: RadioModel, seed: int, sender: int, sx: float, sy: float, power_dbm: float,
          receiver: int, rx: float, ry: float) -> tuple[float, bool, bool]:
     """(received power in dBm, decodable, interferes) for one sender-receiver pair."""
+    c = _links(model, seed)
+    key = (sender, sx, sy, power_dbm, receiver, rx, ry)
+    v = c.get(key)
+    if v is None:
+        v = c[key] = _link(model, seed, sender, sx, sy, power_dbm, receiver, rx, ry)
+    return v
+
+
+def _link(model: RadioModel, seed: int, sender: int, sx: float, sy: float, power_dbm: float,
+          receiver: int, rx: float, ry: float) -> tuple[float, bool, bool]:
     d = max(math.hypot(sx - rx, sy - ry), 1e-3)
     p = (power_dbm - model.pathloss_d0_db
          - 10.0 * model.pathloss_exponent * math.log10(max(d, model.d0_m) / model.d0_m)
@@ -150,10 +174,15 @@ def resolve(model: RadioModel, seed: int, tick: int, receiver: int, rpos: tuple[
     """What ``receiver`` at ``rpos``, listening during ``tick``, decodes from ``txs``."""
     groups: dict[bytes, list] = {}  # frame -> [power mW, decodable, decodable senders, other senders]
     rx_, ry_ = rpos
+    links = _links(model, seed)
     for tx in txs:
         if tx.sender == receiver:
             continue
-        p, ok, inter = link(model, seed, tx.sender, tx.x_m, tx.y_m, tx.power_dbm, receiver, rx_, ry_)
+        key = (tx.sender, tx.x_m, tx.y_m, tx.power_dbm, receiver, rx_, ry_)
+        v = links.get(key)
+        if v is None:
+            v = links[key] = _link(model, seed, tx.sender, tx.x_m, tx.y_m, tx.power_dbm, receiver, rx_, ry_)
+        p, ok, inter = v
         if not inter:
             continue
         g = groups.get(tx.frame)
