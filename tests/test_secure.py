@@ -190,3 +190,15 @@ def test_a_whole_secured_run_equals_inproc(tmp_path):
     assert all("--password" not in (tmp_path / "z" / "logs" / f).read_text() for f in ("recorder.log",))
     v = replay.verify(tmp_path / "z" / "run.mcap")
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
+
+
+def test_a_login_or_ca_of_another_folder_gets_a_one_line_error_naming_both(material, router, tmp_path):
+    from node.errors import BusError
+    from node.transport.zenoh_bus import open_session
+
+    ep, _ = router
+    other = write_material(tmp_path / "other", 5)
+    with pytest.raises(BusError) as e:
+        open_session(make_config("client", connect=[ep], connect_timeout_ms=2000, file=other.client_config("robot0")))
+    msg = str(e.value)
+    assert "\n" not in msg and "refused the session" in msg and "root_ca_certificate" in msg, msg

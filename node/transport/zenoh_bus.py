@@ -121,8 +121,12 @@ def open_session(conf: zenoh.Config):
         if "Unable to connect" in msg:
             up = [c for c in connect if _reachable(c)]
             if up:
-                why = ("wrong --user/--password for this router (or it wants TLS)" if login else
-                       "it wants a login (--user/--password) or TLS, or is not a Zenoh router")
+                tls = any(c.startswith("tls/") for c in up)
+                why = ("wrong --user/--password (or the login in the --config file) for this router"
+                       + (", or its certificate is not signed by the CA in the config's root_ca_certificate"
+                          if tls else " (or it wants TLS: connect to tls/HOST:PORT)") if login else
+                       "it wants a login (--user/--password, or a --config file with one) or TLS, or is not a "
+                       "Zenoh router")
                 raise BusError(f"the router at {', '.join(up)} accepts connections but refused the session: {why}") \
                     from None
             raise BusError(f"no router answers at {', '.join(connect)}: start one (mrta router, or mrta run), or "
