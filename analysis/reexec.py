@@ -40,6 +40,8 @@ from node.wire import HORIZON_END, OFF, TX, AirRecord, decode_air, decode_event,
 TRANSPORT_EVENTS = frozenset({"neighbour_lost", "neighbour_back", "malformed", "sigkill"})
 # result fields that count what the transport did (messages handed, duplicates, subscriptions),
 # not what the robot decided
+_FOREIGN = ("a record of ticks [{}, {}) that does not follow on from the robot's others: not published by it "
+            "in this order (forged or replayed)")
 FEED_AHEAD = 1 << 16  # ticks of a neighbour's records offered at a time past the tick needed
 TRANSPORT_FIELDS = frozenset({"malformed", "received", "duplicates", "watched", "realtime", "lost_neighbours"})
 
@@ -158,12 +160,25 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
     return procs, results
 
 
-def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int | None = None) -> Reexecution:
+def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int | None = None,
+              realtime: bool = False) -> Reexecution:
     """Re-execute every robot process of a log of scenario ``sc``; see the module's docstring.
     ``workers``: processes to spread the robots over (default: one per core; each robot's
-    re-execution is independent of the others')."""
+    re-execution is independent of the others'). ``realtime``: the robots were ``--realtime``
+    (with an allocation, driving real robots: not re-executable)."""
     n = sc.n
     procs, results = processes_of(messages, sc)
+    if sc.chaos.app == "alloc" and (realtime or any("realtime" in r for rs in results.values() for r in rs)):
+        # robots that drove real robots: their allocation followed the poses the robots
+        # reported (pose/<k>, wall-clock timed), which are not in the log
+        out = Reexecution(incomplete=["not re-executed: a realtime allocation run (each robot's application "
+                                      "followed its real robot's poses, which the log does not hold)"])
+        for k, ps in procs.items():
+            for p in ps:
+                for i, r in p.foreign:
+                    out.foreign.add(i)
+                    out.divergences.append(Divergence(r.tick, k, _FOREIGN.format(r.tick, r.horizon)))
+        return out
     sources = {j: [_Source(p.records) for p in ps] for j, ps in procs.items()}
     foreign = {i for ps in procs.values() for p in ps for i, _r in p.foreign}
     workers = min(workers or os.cpu_count() or 1, n)
@@ -356,8 +371,7 @@ class _Run:
         # what both got to: everything a complete process did, else up to where either stopped
         upto = min(reached, proc.reach) if not (robot.done and proc.finished) else HORIZON_END
         for _i, r in proc.foreign:  # (every one: a forged record is flagged however well it is made)
-            self._flag(r.tick, f"a record of ticks [{r.tick}, {r.horizon}) that does not follow on from the robot's "
-                               f"others: not published by it in this order (forged or replayed)")
+            self._flag(r.tick, _FOREIGN.format(r.tick, r.horizon))
         rec_tx = [(r.tick, r.frame, r.x_m, r.y_m, r.tx_power_dbm) for r in proc.records if r.action == TX]
         mine = [t for t in self.tx if t[0] < upto]
         theirs = [t for t in rec_tx if t[0] < upto]

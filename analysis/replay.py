@@ -115,7 +115,8 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     n, rounds = sc.n, sc.chaos.rounds
     # every robot run again first: it also tells which records do not follow on from their
     # robot's others (forged or replayed), which no robot's reception is checked against
-    rex = reexecute(sc, log.messages, truncated=bool(log.truncated))
+    rex = reexecute(sc, log.messages, truncated=bool(log.truncated),
+                    realtime=log.metadata.get("run", {}).get("realtime") == "true")
     foreign = v.foreign = rex.foreign
     for i, m in enumerate(log.messages):
         v.records += 1

@@ -343,7 +343,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
 
             recorder = subprocess.Popen(
                 py + ["record"] + _child_args(scenario_path, scenario)
-                + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")] + login("recorder"),
+                + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")] + login("recorder")
+                + (["--realtime"] if opts.realtime else []),
                 stdout=f, stderr=subprocess.STDOUT, env=env)
             def spawn(k: int, rejoin: bool = False) -> subprocess.Popen:
                 f = open(logs / (f"robot-{k}.log" if not rejoin else f"robot-{k}-rejoined.log"), "wb")

@@ -62,6 +62,9 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("record", help="the recorder process: every message of a run into one MCAP file")
     _common(r)
     r.add_argument("--out", required=True, help="MCAP file to write")
+    r.add_argument("--realtime", action="store_true",
+                   help="the run's robots are --realtime (said in the log's metadata: replay cannot re-execute "
+                        "robots that drove real robots)")
     z = sub.add_parser("router", help="a Zenoh router in this process (where no zenohd is at hand)")
     z.add_argument("--config", default=None, help="Zenoh JSON5 config (see broker-configs/)")
     z.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="listen endpoint (repeatable)")
@@ -120,4 +123,4 @@ def _run(args) -> int:
     return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config,
                                    connect_timeout_ms=int(args.connect_timeout * 1000),
                                    user=args.user, password=args.password), args.out,
-                        {"transport": "zenoh"})
+                        {"transport": "zenoh", **({"realtime": "true"} if args.realtime else {})})

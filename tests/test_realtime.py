@@ -142,3 +142,10 @@ def test_robocars_receive_goals_and_report_arrivals(tmp_path, mobility):
             for (r0, x0, y0), (r1, x1, y1) in zip(track, track[1:]):
                 assert ((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5 <= step * (r1 - r0) + 1e-6
         assert any(len(t) > 1 for t in z["tracks"].values())  # they did move
+    # replay checks every reception; it cannot re-execute robots whose allocation followed the
+    # poses their cars reported (not in the log), and says so instead of failing
+    from analysis import replay
+
+    v = replay.verify(mcap, summary_path=None)
+    assert v.receptions > 0 and v.ok, (v.mismatches[:3], [str(d) for d in v.divergences[:3]])
+    assert any("realtime allocation run" in w for w in v.incomplete), v.incomplete
