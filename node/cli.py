@@ -65,6 +65,8 @@ def run(
     restart: list[str] = typer.Option([], "--restart", help="Start a killed robot's process again (mrta node --rejoin) "
                                       "when the fleet starts round R (K@R; zenoh transport)."),
     realtime: bool = typer.Option(False, "--realtime", help="Robots pace ticks to the wall clock (as robocars do)."),
+    bound_s: float = typer.Option(-1.0, "--bound", help="Seconds of OR-Tools search for the optimum beside the "
+                                  "run (summary.json 'bound'); 0: none; default 2 s up to 40 tasks, else none."),
     secure: bool = typer.Option(False, "--secure", help="zenoh: TLS, a random password per robot and per-robot access "
                                 "control (made in OUT/secure)."),
     protocol: Optional[str] = typer.Option(None, "--protocol", help="chaos (default) or netflood (override)."),
@@ -120,7 +122,8 @@ def run(
         try:
             summary = launch(sc, RunOptions(out=out, transport=transport, kill=_parse_kill(kill, sc.n, rounds=sc.chaos.rounds),
                                             restart=restarts, realtime=realtime, on_progress=show,
-                                            secure=secure))
+                                            secure=secure, bound_s=bound_s if bound_s >= 0 else
+                                            (2.0 if sc.chaos.app == "alloc" and len(sc.task_list()) <= 40 else 0.0)))
         except (ValueError, BusError) as e:
             _fail(str(e))
     table = Table(title=f"{summary['scenario']} - {summary['robots']} robots, seed {summary['seed']}, "
@@ -281,6 +284,36 @@ def compose(
     else:
         out.write_text(text)
         typer.echo(f"wrote {out} ({robots} robots)")
+
+
+@app.command()
+def bound(
+    scenario: Path = typer.Argument(..., help="Scenario TOML with an allocation strategy."),
+    robots: Optional[int] = typer.Option(None, "--robots", help="Override robots.count."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Override scenario.seed."),
+    tasks: Optional[int] = typer.Option(None, "--tasks", help="Override tasks.count."),
+    pattern: Optional[str] = typer.Option(None, "--pattern", help="static, continuous, spiking (override)."),
+    time_limit: float = typer.Option(10.0, "--time-limit", help="Seconds of OR-Tools search after the greedy start."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """The offline optimum of a scenario's allocation: best known min-makespan routes (OR-Tools) and a lower bound."""
+    import json as json_mod
+
+    from analysis.bound import of_scenario
+
+    sc = _scenario(scenario, robots, seed, tasks=tasks, pattern=pattern)
+    if sc.chaos.app != "alloc" or not sc.task_list():
+        _fail(f"{scenario}: no tasks to allocate (give an allocation strategy and --tasks)")
+    if time_limit <= 0:
+        _fail(f"--time-limit: expected a positive number of seconds, got {time_limit}")
+    b = of_scenario(sc, time_limit)
+    if as_json:
+        typer.echo(json_mod.dumps({**b.as_dict(), "routes": b.routes}))
+        return
+    typer.echo(f"{sc.name}: {b.robots} robots, {b.tasks} {sc.tasks.pattern} tasks, seed {sc.seed}\n"
+               f"best known makespan {b.optimal_makespan_s:.1f} s ({b.method}; greedy {b.greedy_makespan_s:.1f} s), "
+               f"lower bound {b.lower_bound_s:.1f} s: at most {b.gap_bound_pct:.1f} % above the optimum; "
+               f"solved in {b.solver_s:.1f} s")
 
 
 @app.command("secure-config")

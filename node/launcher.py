@@ -65,6 +65,7 @@ class RunOptions:
     router_config: Path | None = None
     listen: str | None = None  # the embedded router's endpoint (default: a free loopback port)
     users: Path | None = None  # user:password file: robot k logs in as robot<k>, the recorder as recorder
+    bound_s: float = 0.0  # allocation runs: seconds of OR-Tools search for the optimum beside the run (0: none)
     secure: bool = False  # TLS, random passwords and per-robot access control, made in <out>/secure (node.secure)
     realtime: bool = False  # robots pace ticks to the wall clock (and drive: cmd/pose topics)
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed (-1: at once)
@@ -207,9 +208,23 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
              "robot": k, "groups": None, **summary_mod.recovery(scenario, summary["per_round"], tick)})
     if opts.baseline and scenario.chaos.app == "alloc" and (scenario.faults or opts.kill):
         summary.update(_baseline(scenario, summary))
+    if opts.bound_s > 0 and scenario.chaos.app == "alloc" and scenario.task_list():
+        summary["bound"] = _bound(scenario, summary, opts.bound_s)
     if opts.record:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _bound(scenario: Scenario, summary: dict, time_limit_s: float) -> dict:
+    """The offline optimum beside the run (analysis.bound), and how far the run's routes are
+    from it (route makespan: the queues' routes from t = 0, free of the allocation's own time)."""
+    from analysis.bound import of_scenario
+
+    b = of_scenario(scenario, time_limit_s).as_dict()
+    route = summary.get("route_makespan_s")
+    if route is not None and b["optimal_makespan_s"] > 0:
+        b["route_gap_pct"] = round(100.0 * (route / b["optimal_makespan_s"] - 1.0), 3)
+    return b
 
 
 def _baseline(scenario: Scenario, summary: dict) -> dict:
