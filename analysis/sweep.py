@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Callable, Iterable, NamedTuple
 
 KEY = ("protocol", "strategy", "pattern", "tasks", "robots", "seed", "mobility", "range_m")
-METRICS = ("makespan_s", "convergence_s", "radio_on_s", "energy_mj", "rounds", "rounds_with_allocation",
+METRICS = ("makespan_s", "route_makespan_s", "convergence_s", "radio_on_s", "energy_mj", "rounds", "rounds_with_allocation",
            "conflicts", "unallocated", "tasks_allocated", "tasks_total", "rounds_partitioned", "wall_s")
-DEFAULTS = {"mobility": "fixed", "range_m": "", "rounds_partitioned": ""}  # tables from before these columns
+DEFAULTS = {"mobility": "fixed", "range_m": "", "rounds_partitioned": "", "route_makespan_s": ""}  # tables from before these columns
 COLUMNS = KEY + METRICS
 
 PAPER_STRATEGIES = ("dbta", "ibta", "aata")

@@ -307,6 +307,7 @@ class DbtaApp(_Allocating):
         self.layout = alloc.LAYOUTS[self.cfg.layout]
         self.flags_len = self.layout.flags_bytes
         self.i = self.cfg.i
+        self.max_priority = self.i  # Algorithm 2 looks at priorities 1..i
         # a packet holds at least i entries: more frames per slot when one frame holds fewer
         self.frames_per_slot = -(-self.i // self.layout.entries_per_frame)
         self._fps = self.frames_per_slot
@@ -386,7 +387,7 @@ class DbtaApp(_Allocating):
 
     def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
         self._note_quiet(not table)
-        allocation = alloc.allocate(table, self.rule, self.i)
+        allocation = alloc.allocate(table, self.rule, self.max_priority)
         empty = not table and now_us >= self.last_arrival_us
         if complete:
             self.apply(allocation, now_us, {e.task: e for e in table}, r)
@@ -422,6 +423,71 @@ class DbtaApp(_Allocating):
         if len(table) > self.layout.entries_per_frame:
             raise ValueError("more entries than a frame of the layout holds")
         return table
+
+
+class PdbtaApp(DbtaApp):
+    """DBTA in passes (``pdbta``): this project's extension, not the paper's.
+
+    DBTA's robots bid once, early in a round, having seen a few entries of the table: one
+    uncontested poor bid can set the makespan. Here an allocation takes ``allocation.passes``
+    (K) Chaos rounds. The first is a DBTA round (i = 5 bids by default) but allocates nothing;
+    each later one starts from the table the robot ended the previous one with, and each robot,
+    at its first reception as in DBTA, bids once more with the budget its lost entries freed
+    (i minus its entries still in the table; priorities after its own), now seeing everyone's
+    bids. Only the K-th round allocates (Algorithm 2 over all priorities).
+
+    Consistent by construction as DBTA is: in every round each robot contributes once (its
+    starting table and its bids, fixed when it first transmits), the table's merge is a join
+    (the best entry per task, the best ``capacity`` entries), so every robot that completes the
+    K-th round holds the join of all contributions: the same table, the same allocation. A robot
+    that does not complete it takes nothing and claims its wins again (DBTA's repair rules, the
+    same membership, re-pooling and watch rounds apply)."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.passes = self.cfg.passes
+        self.max_priority = alloc.MAX_PRIORITY
+        self.carry: Table | None = None  # the table the last (not allocating) pass ended with
+        self._pass = 0
+
+    def initial(self, r: int, now_us: int) -> Table:
+        self._pass = r % self.passes
+        if self._pass == 0 or self.carry is None:  # (a robot with nothing carried bids as in DBTA)
+            self._pass, self.carry = 0, None
+            return super().initial(r, now_us)
+        table, self.carry = self.carry, None
+        self._prefs = self._my_prefs(now_us)
+        self._placed, self._bid_done = 0, False
+        if self.initiator or self.view == 1 << self.node:
+            self._bid_done = True
+            table, self._placed = self._bid(table, self.i)
+        return table
+
+    def _bid(self, table: Table, budget: int) -> tuple[Table, int]:
+        if self._pass == 0:
+            return super()._bid(table, budget)
+        mine = [e for e in table if e.winner == self.node]
+        first = min(alloc.MAX_PRIORITY, max((e.priority for e in mine), default=0) + 1)
+        return alloc.place_bids(table, self.node, self._prefs, min(budget, self.i - len(mine)), self.capacity,
+                                True, first)
+
+    def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
+        if self._pass == self.passes - 1 or self.passes == 1:
+            self.carry = None
+            return {**super().finish(r, table, complete, now_us), "pass": self._pass}
+        # a pass that allocates nothing: the next one starts from this table
+        self.carry = table
+        self._note_quiet(not table)
+        empty = not table and now_us >= self.last_arrival_us
+        self.quiet_rounds = self.quiet_rounds + 1 if empty and complete else 0
+        self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims and not self.announce else 0
+        if self.stopped and complete and table:
+            self.stopped, self.quiet_rounds, self.idle_rounds = False, 0, 0
+        else:
+            self.stopped = self.stopped or self.quiet_rounds >= self.QUIET_ROUNDS or \
+                self.idle_rounds >= self.IDLE_ROUNDS
+        return {"value": [list(e) for e in table], "allocation": {}, "applied": False, "placed": self._placed,
+                "watch": self._watch, "pass": self._pass}
 
 
 class AataApp(_Allocating):
@@ -529,4 +595,6 @@ def make(scenario: Scenario, node: int, pos, initiator: bool, bid_override=None)
     tasks = scenario.task_list()
     if scenario.allocation.kind == "aata":
         return AataApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator)
+    if scenario.allocation.kind == "pdbta":
+        return PdbtaApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator, bid_override)
     return DbtaApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator, bid_override)

@@ -134,8 +134,9 @@ class Robot:
 
             origins = set(scenario.netflood.originators) or None
             if cfg.app == "alloc":
-                if scenario.allocation.kind == "aata":
-                    raise ValueError("AATA over netflood is not built: use dbta or ibta with --protocol netflood")
+                if scenario.allocation.kind in ("aata", "pdbta"):
+                    raise ValueError(f"{scenario.allocation.kind.upper()} over netflood is not built: use dbta or ibta "
+                                     "with --protocol netflood")
                 flood = DbtaFlood(self.app, scenario.n)
             else:
                 flood = ChaosAppFlood(self.app, origins)

@@ -23,14 +23,17 @@ from .radio import MODELS, RadioModel, interferes, link
 from .runtime.faults import Fault, FaultPlan, check_fit, parse_faults
 from .tasks import PATTERNS, TasksConfig
 
-STRATEGIES = ("none", "dbta", "ibta", "aata", "dbta1", "dbta2", "dbta3", "dbta4", "dbta5")
+STRATEGIES = ("none", "dbta", "ibta", "aata", "dbta1", "dbta2", "dbta3", "dbta4", "dbta5",
+              "pdbta", "pdbta1", "pdbta2", "pdbta3", "pdbta4", "pdbta5")
 LAYOUT_NAMES = ("2x103", "20x13")
+PDBTA_BIDS = 5  # bids per robot of pdbta (pdbta1..pdbta5: as many as the name says)
 
 
 @dataclass(frozen=True)
 class AllocConfig:
     """How tasks are allocated: ``strategy`` none (plain Chaos app), dbta (DBTA_i with i = bids),
-    dbta1..dbta5, ibta or aata."""
+    dbta1..dbta5, ibta, aata, or pdbta (this project's extension: DBTA in ``passes`` Chaos rounds
+    per allocation, 5 bids; pdbta1..pdbta5: that many bids)."""
     strategy: str = "none"
     bids: int = 2
     layout: str = "2x103"
@@ -39,10 +42,14 @@ class AllocConfig:
     speed_mps: float = 1.0
     max_rounds: int = 600
     repool_rounds: int = 3  # a robot out of the view this many round starts in a row: its tasks go back
+    passes: int = 2  # pdbta: Chaos rounds per allocation (node.allocapp.PdbtaApp)
 
     @property
     def kind(self) -> str:
-        return "dbta" if self.strategy.startswith("dbta") else self.strategy
+        for k in ("dbta", "pdbta"):
+            if self.strategy.startswith(k):
+                return k
+        return self.strategy
 
     @property
     def i(self) -> int:
@@ -50,6 +57,8 @@ class AllocConfig:
             return 1
         if self.strategy.startswith("dbta") and len(self.strategy) > 4:
             return int(self.strategy[4:])
+        if self.strategy.startswith("pdbta"):
+            return int(self.strategy[5:]) if len(self.strategy) > 5 else PDBTA_BIDS
         return self.bids
 
 
@@ -389,7 +398,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "strategy": _str(STRATEGIES), "bids": _int(1, 5), "layout": _str(LAYOUT_NAMES),
         "rule": _str(("algorithm2", "all_wins")), "initiator_bids": _int(1, 5),
         "speed_mps": _float(0, 1000, unit="m/s", strict=True), "max_rounds": _int(1, 100_000),
-        "repool_rounds": _int(1, 1000),
+        "repool_rounds": _int(1, 1000), "passes": _int(1, 8),
     },
     "membership": {"enabled": _bool, "suspect_rounds": _int(1, 1000), "isolation_rounds": _int(1, 1000),
                    "watch_every_rounds": _int(0, 100_000)},

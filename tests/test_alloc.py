@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from analysis import summary as summary_mod
+from analysis.log import json_messages as log_json
 from node import alloc
 from node.alloc import Entry, LAYOUTS
 from node.chaos import HEADER_BYTES
@@ -351,3 +352,58 @@ def test_an_aata_page_fits_one_frame_for_every_fleet_size():
         app = AataApp(0, sc, sc.task_list(), (0.0, 0.0), sc.chaos.slot_us, True)
         page = app.encode(tuple([0] * (n * app.per_page)))
         assert HEADER_BYTES + app.flags_len + len(page) <= MAX_FRAME_BYTES, n
+
+
+# --- PDBTA: DBTA in passes (this project's extension) ----------------------------------------------
+
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(robots=st.integers(2, 9), tasks=st.integers(1, 30), seed=st.integers(0, 10_000),
+       pattern=st.sampled_from(["static", "continuous", "spiking"]), passes=st.integers(1, 3),
+       bids=st.sampled_from(["pdbta", "pdbta2", "pdbta3"]))
+def test_pdbta_allocates_every_task_exactly_once_on_a_perfect_channel(robots, tasks, seed, pattern, passes, bids):
+    from node.launcher import RunOptions, launch
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(robots=robots, tasks=tasks, seed=seed, strategy=bids)
+    sc = replace(sc, allocation=replace(sc.allocation, passes=passes),
+                 membership=replace(sc.membership, watch_every_rounds=0))
+    s = launch(sc, RunOptions(transport="inproc", record=False))
+    assert s["tasks_completed"] == s["tasks_total"] == tasks
+    assert s["conflicts"] == 0 and s["duplicated_tasks"] == 0 and s["unallocated"] == 0 and s["tasks_lost"] == 0
+    assert sorted(t for q in s["queues"].values() for t in q) == list(range(tasks))
+    # only every passes-th round allocates
+    for row in s["per_round"]:
+        if row["round"] % passes != passes - 1:
+            assert row["tasks_allocated"] == 0, row
+
+
+def test_pdbta_bids_again_in_the_second_pass_and_beats_dbta_on_route_quality(tmp_path):
+    from node.launcher import RunOptions, launch
+
+    sc = load("scenarios/paper-static.toml").with_overrides(robots=9, tasks=40, seed=3)
+    p = launch(sc.with_overrides(strategy="pdbta"), RunOptions(out=tmp_path / "p", transport="inproc"))
+    d = launch(sc.with_overrides(strategy="dbta"), RunOptions(out=tmp_path / "d", transport="inproc"))
+    assert p["strategy"] == "pdbta5" and p["passes"] == 2
+    results = {r["node"]: r for r in log_json(tmp_path / "p" / "run.mcap", "result")}
+    second = [x for r in results.values() for x in r["rounds"] if x.get("pass") == 1]
+    assert second and sum(x["placed"] for x in second) > 0  # robots bid again, seeing the first pass's table
+    assert p["route_makespan_s"] < d["route_makespan_s"]
+    from analysis import replay
+
+    v = replay.verify(tmp_path / "p" / "run.mcap")
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
+
+
+def test_pdbta_reallocates_a_dead_robots_tasks():
+    from node.launcher import RunOptions, launch
+
+    sc = load("scenarios/paper-static-kill5.toml").with_overrides(strategy="pdbta", tasks=40)
+    s = launch(sc, RunOptions(transport="inproc", record=False, baseline=False))
+    assert s["tasks_completed"] == s["tasks_total"] and s["tasks_lost"] == 0, s["lost"]
+
+
+def test_pdbta_over_netflood_is_refused():
+    from node.robot import Robot
+
+    sc = load("scenarios/line.toml").with_overrides(protocol="netflood", strategy="pdbta", tasks=4)
+    with pytest.raises(ValueError, match="PDBTA over netflood is not built"):
+        Robot(sc, 0)
