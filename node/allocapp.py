@@ -397,6 +397,12 @@ class DbtaApp(_Allocating):
             # claim again next round what it says I won
             self.claims = [e for e in table if allocation.get(e.task) == self.node]
             self.quiet_rounds = 0
+        self._stop_or_go(table, complete, empty)
+        return {"value": [list(e) for e in table], "allocation": {str(t): w for t, w in sorted(allocation.items())},
+                "applied": complete, "placed": self._placed, "watch": self._watch}
+
+    def _stop_or_go(self, table: Table, complete: bool, empty: bool) -> None:
+        """After a round: stop allocating (nothing left to bid on), or take it up again."""
         self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims and not self.announce else 0
         if self.stopped and complete and table:
             # a watch round brought bids (tasks back in the pool, claims of a grown view): every
@@ -405,8 +411,6 @@ class DbtaApp(_Allocating):
         else:
             self.stopped = self.stopped or self.quiet_rounds >= self.QUIET_ROUNDS or \
                 self.idle_rounds >= self.IDLE_ROUNDS
-        return {"value": [list(e) for e in table], "allocation": {str(t): w for t, w in sorted(allocation.items())},
-                "applied": complete, "placed": self._placed, "watch": self._watch}
 
     def join(self, a: Table, b: Table) -> Table:
         return alloc.merge(a, b, self.capacity)
@@ -480,12 +484,7 @@ class PdbtaApp(DbtaApp):
         self._note_quiet(not table)
         empty = not table and now_us >= self.last_arrival_us
         self.quiet_rounds = self.quiet_rounds + 1 if empty and complete else 0
-        self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims and not self.announce else 0
-        if self.stopped and complete and table:
-            self.stopped, self.quiet_rounds, self.idle_rounds = False, 0, 0
-        else:
-            self.stopped = self.stopped or self.quiet_rounds >= self.QUIET_ROUNDS or \
-                self.idle_rounds >= self.IDLE_ROUNDS
+        self._stop_or_go(table, complete, empty)
         return {"value": [list(e) for e in table], "allocation": {}, "applied": False, "placed": self._placed,
                 "watch": self._watch, "pass": self._pass}
 
