@@ -183,7 +183,8 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
     foreign = {i for ps in procs.values() for p in ps for i, _r in p.foreign}
     workers = min(workers or os.cpu_count() or 1, n)
     # (forked workers share the decoded log; never fork a process that holds a Zenoh session)
-    if workers > 1 and "zenoh" not in sys.modules and "fork" in multiprocessing.get_all_start_methods():
+    if workers > 1 and "zenoh" not in sys.modules and "fork" in multiprocessing.get_all_start_methods() \
+            and not multiprocessing.current_process().daemon:  # (a pool's worker may not have children)
         global _SHARED
         _SHARED = (sc, procs, results, sources, truncated)
         try:
