@@ -39,7 +39,7 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
     tick_ns = scenario_of(log).tick_us * 1000
     counts: dict[str, int] = {}
     with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.NONE)
+        w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="mrta export-foxglove")
         for name, meta in log.metadata.items():
             w.add_metadata(name, meta)

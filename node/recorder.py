@@ -8,8 +8,9 @@ Schema so that MCAP tools can show them. ``log_time`` is virtual time in ns (the
 always passed explicitly. A metadata record ``run`` holds the scenario text, seed, transport
 and software version.
 
-Chunks are small and flushed as they fill, and :meth:`McapRecorder.finish` runs on SIGTERM and
-SIGINT, so that a killed recorder leaves a file readable up to the last chunk.
+Chunks are small (16 KiB before compression), zstd-compressed (MCAP chunk compression: every MCAP
+reader decompresses them), flushed as they fill, and :meth:`McapRecorder.finish` runs on
+SIGTERM and SIGINT, so that a killed recorder leaves a file readable up to the last chunk.
 """
 
 from __future__ import annotations
@@ -39,10 +40,11 @@ _RESULT_SCHEMA = {
 
 
 class McapRecorder:
-    def __init__(self, out: str | BinaryIO, scenario: Scenario, meta: dict[str, str], chunk_size: int = 16 * 1024):
+    def __init__(self, out: str | BinaryIO, scenario: Scenario, meta: dict[str, str], chunk_size: int = 16 * 1024,
+                 compression: CompressionType = CompressionType.ZSTD):
         self._own = isinstance(out, str)
         self._f = open(out, "wb") if isinstance(out, str) else out
-        self.w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.NONE)
+        self.w = Writer(self._f, chunk_size=chunk_size, compression=compression)
         self.w.start(profile="", library=f"mrta {__version__}")
         self.tick_ns = scenario.tick_us * 1000
         self.w.add_metadata("run", {

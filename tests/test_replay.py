@@ -288,3 +288,18 @@ def test_a_netflood_log_is_verified_by_re_execution(tmp_path):
     _rewrite(good, bad, change)
     v = replay.verify(bad, summary_path=None)
     assert [d.node for d in v.divergences] == [3] and "reception" in v.divergences[0].what
+
+
+def test_logs_and_exports_are_zstd_compressed_and_read_as_before(tmp_path):
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    good = run(tmp_path, "c", strategy="dbta", tasks=8, robots=9)
+    out = tmp_path / "fox.mcap"
+    assert CliRunner().invoke(app, ["export-foxglove", str(good), str(out)]).exit_code == 0
+    for path in (good, out):
+        with open(path, "rb") as f:
+            chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+        assert chunks and {c.compression for c in chunks} == {"zstd"}, path
+        assert sum(len(c.data) for c in chunks) < sum(c.uncompressed_size for c in chunks) / 2  # it pays
+    assert replay.verify(good).ok
