@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import NoReturn, Optional
 
@@ -36,6 +37,35 @@ def _scenario(path: Path, robots: Optional[int], seed: Optional[int], **more) ->
         _fail(str(e))
 
 
+def _run_folder(out: Path | None, name: str, force: bool) -> Path:
+    """Where a run goes: a fresh folder by default; an explicit one only if it holds no run
+    (or with --force): a run is never replaced silently."""
+    if out is None:
+        base = Path("out") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}".replace("/", "-")
+        out, k = base, 1
+        while out.exists():
+            k += 1
+            out = base.with_name(f"{base.name}-{k}")
+        return out
+    held = [f for f in ("run.mcap", "summary.json") if (out / f).exists()]
+    if held and not force:
+        _fail(f"--out {out}: it already holds a run ({', '.join(held)}); give another --out, or --force to replace it")
+    return out
+
+
+def _link_latest(out: Path) -> None:
+    """out/latest -> the newest run started with the default folder (a convenience: replaced)."""
+    link = out.parent / "latest"
+    try:
+        if link.is_symlink() or link.exists():
+            if not link.is_symlink():
+                return  # (a real folder of that name: never touched)
+            link.unlink()
+        link.symlink_to(out.name, target_is_directory=True)
+    except OSError:
+        pass
+
+
 def _parse_kill(items: list[str], n: int, opt: str = "--kill", rounds: int | None = None) -> dict[int, int]:
     out = {}
     for it in items:
@@ -58,7 +88,9 @@ def run(
     scenario: Path = typer.Argument(DEMO, help="Scenario TOML file."),
     robots: Optional[int] = typer.Option(None, "--robots", help="Override robots.count."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Override scenario.seed."),
-    out: Path = typer.Option(Path("out"), "--out", help="Output folder for run.mcap and summary.json."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder for run.mcap and summary.json (default: a "
+                                       "fresh out/<scenario>-<date>-<time>, linked as out/latest)."),
+    force: bool = typer.Option(False, "--force", help="Replace the run already in --out."),
     transport: str = typer.Option("zenoh", "--transport", help="zenoh (a process per robot) or inproc."),
     kill: list[str] = typer.Option([], "--kill", help="External fault: SIGKILL robot K when it starts round R (K@R), "
                                    "or before the run starts (K@start). Scripted faults go in the scenario ([[faults]])."),
@@ -94,6 +126,8 @@ def run(
                    mobility=mobility)
     if sc.protocol == "netflood" and sc.chaos.app == "alloc" and sc.allocation.kind == "aata":
         _fail("--protocol netflood: AATA over netflood is not built; use dbta or ibta")
+    fresh = out is None
+    out = _run_folder(out, sc.name, force)
     console = Console(stderr=True)
     diameter = sc.hop_diameter()
     what = (f"{sc.allocation.strategy} on {sc.tasks.count} {sc.tasks.pattern} tasks, up to {sc.chaos.rounds} rounds"
@@ -146,6 +180,8 @@ def run(
                     f"(start-up {t.get('startup_s')} s, {t.get('active_ticks_per_s')} active ticks/s); "
                     f"dead robots: {summary['dead'] or 'none'}; malformed records: {summary['malformed']}")
     Console().print(f"wrote {out / 'run.mcap'} and {out / 'summary.json'}")
+    if fresh:
+        _link_latest(out)
     rejected = summary.get("bus_rejects") or {}
     if rejected:
         Console(stderr=True).print(
@@ -271,9 +307,10 @@ def compose(
     robots: int = typer.Option(25, "--robots", help="Robot services to declare."),
     scenario: str = typer.Option("scenarios/demo.toml", "--scenario", help="Scenario path inside the image."),
     run_id: str = typer.Option("demo", "--run", help="Run id shared by the services."),
-    out: Path = typer.Option(Path("docker-compose.yml"), "--out", "-o", help="File to write ('-': stdout)."),
+    out: Path = typer.Option(Path("-"), "--out", "-o", help="File to write (default '-': stdout)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing file."),
 ) -> None:
-    """Write the docker-compose file for a robot count (the committed one is for the default)."""
+    """Print (or write with -o) the docker-compose file for a robot count (the committed one is for the default)."""
     from .deploy import compose_text
 
     if robots < 1:
@@ -282,6 +319,8 @@ def compose(
     if str(out) == "-":
         typer.echo(text, nl=False)
     else:
+        if out.exists() and not force and out.read_text(errors="replace") != text:
+            _fail(f"-o {out}: the file exists and differs; give --force to replace it")
         out.write_text(text)
         typer.echo(f"wrote {out} ({robots} robots)")
 

@@ -75,3 +75,36 @@ def test_a_kill_that_would_never_happen_is_refused():
     for arg, says in [("3@5", "expected a round of the run (0..1)"), ("99@1", "expected a robot id in 0..7")]:
         res = CliRunner().invoke(app, ["run", "scenarios/line.toml", "--transport", "inproc", "--kill", arg])
         assert res.exit_code == 2 and says in res.output, res.output
+
+
+def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from node.cli import app
+
+    scenario = str(Path("scenarios/line.toml").resolve())
+    monkeypatch.chdir(tmp_path)
+    # no --out: a fresh folder each time, out/latest the newest
+    for _ in range(2):
+        res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet"])
+        assert res.exit_code == 0, res.output
+    runs = sorted(p for p in (tmp_path / "out").iterdir() if not p.is_symlink())
+    assert len(runs) == 2 and all((p / "run.mcap").exists() for p in runs)
+    assert (tmp_path / "out" / "latest").resolve() == runs[-1].resolve()
+    # an explicit --out that holds a run: refused in one line, unless --force
+    res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet", "--out", str(runs[0])])
+    assert res.exit_code == 2 and "already holds a run" in res.output and "--force" in res.output
+    before = (runs[0] / "summary.json").stat().st_mtime_ns
+    res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet", "--out", str(runs[0]), "--force"])
+    assert res.exit_code == 0 and (runs[0] / "summary.json").stat().st_mtime_ns != before
+    # compose prints; -o writes, and will not replace a different file without --force
+    res = CliRunner().invoke(app, ["compose", "--robots", "2"])
+    assert res.exit_code == 0 and "services:" in res.output
+    target = tmp_path / "docker-compose.yml"
+    target.write_text("mine\n")
+    res = CliRunner().invoke(app, ["compose", "--robots", "2", "-o", str(target)])
+    assert res.exit_code == 2 and target.read_text() == "mine\n"
+    assert CliRunner().invoke(app, ["compose", "--robots", "2", "-o", str(target), "--force"]).exit_code == 0
+    assert "services:" in target.read_text()
