@@ -203,6 +203,9 @@ class Chaos:
         if finish is not None:
             result.update(finish(st.round, st.value, st.complete, tick * self.cfg.slot_us))
         extra = {"allocated": len(result["allocation"])} if "allocation" in result else {}
+        known = getattr(self.app, "allocated", None)
+        if isinstance(known, dict):  # (allocation: the tasks allocated in this robot's view so far)
+            extra["known"] = len(known)
         self._event(tick, "off", slot=st.off_slot, why=why, complete=st.complete, **extra)
         self.results.append(result)
 

@@ -143,12 +143,14 @@ def run(
             if p.phase == "starting":
                 desc = f"starting: {p.started}/{p.robots} robots up"
             elif p.tasks:
-                desc = (f"{p.phase}: round {max(p.offs, default=0) + 1}, {sum(p.allocated.values())}/{p.tasks} "
+                desc = (f"{p.phase}: round {max(p.offs, default=0) + 1}, {p.tasks_allocated}/{p.tasks} "
                         f"tasks allocated" + (f", dead {sorted(p.dead)}" if p.dead else ""))
             else:
                 r = max(p.offs, default=0)
                 desc = f"{p.phase}: round {min(r + 1, p.rounds)}/{p.rounds}" + (f", dead {sorted(p.dead)}" if p.dead else "")
-            bar.update(task, completed=p.fraction, description=desc)
+            # (short of 100 % until the run is over: the elapsed clock stops at 100 %)
+            bar.update(task, completed=p.fraction if p.phase == "done" else min(p.fraction, 0.999),
+                       description=desc)
 
         restarts = _parse_kill(restart, sc.n, "--restart", sc.chaos.rounds)
         if any(r < 0 for r in restarts.values()):
@@ -176,12 +178,15 @@ def run(
             table.add_row(*row)
     Console().print(table)
     t = summary.get("timing", {})
-    Console().print(f"virtual {summary['virtual_s']:.3f} s, wall {summary['wall_s']:.2f} s "
+    Console().print(f"virtual {summary['virtual_s']:.3f} s (of {summary['emulated_s']:.0f} s emulated), "
+                    f"wall {summary['wall_s']:.2f} s "
                     f"(start-up {t.get('startup_s')} s, {t.get('active_ticks_per_s')} active ticks/s); "
                     f"dead robots: {summary['dead'] or 'none'}; malformed records: {summary['malformed']}")
     Console().print(f"wrote {out / 'run.mcap'} and {out / 'summary.json'}")
     if fresh:
         _link_latest(out)
+    Console().print(f"next: mrta report {out / 'run.mcap'} -o {out / 'report.html'}   "
+                    f"(or: mrta replay {out / 'run.mcap'} --verify)")
     rejected = summary.get("bus_rejects") or {}
     if rejected:
         Console(stderr=True).print(
@@ -453,12 +458,15 @@ def figures(
     from analysis import figures as figures_mod
 
     _need_file(results)
+    notes: list[str] = []
     try:
-        paths = figures_mod.make(results, out)
+        paths = figures_mod.make(results, out, notes)
     except (ValueError, KeyError) as e:
         _fail(f"{results}: {e}")
     for p in paths:
         typer.echo(str(p))
+    for n in notes:
+        typer.echo(f"left out: {n}")
 
 
 @app.command()
@@ -527,7 +535,7 @@ def bench(
             s = launch(sc, RunOptions(out=out / f"realtime-{i}", transport="zenoh", realtime=True))
             rt = s.get("realtime", {}).values()
             Console().print(
-                f"realtime run {i}: {sc.n} robots, {s['virtual_s']:.2f} virtual s in {s['wall_s']:.2f} wall s "
+                f"realtime run {i}: {sc.n} robots, {s['emulated_s']:.2f} virtual s in {s['wall_s']:.2f} wall s "
                 f"(start-up {s['timing']['startup_s']} s); ticks paced {sum(r['ticks'] for r in rt)}, overruns "
                 f"{sum(r['overruns'] for r in rt)} (late by more than {max(r['tolerance_ms'] for r in rt)} ms), "
                 f"worst lag {max(r['max_lag_ms'] for r in rt):.1f} ms, mean lag "

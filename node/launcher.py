@@ -47,12 +47,17 @@ class Progress:
     offs: dict[int, int] = field(default_factory=dict)  # round -> robots done with it
     dead: set[int] = field(default_factory=set)
     allocated: dict[int, int] = field(default_factory=dict)  # round -> tasks allocated (max over robots)
+    known: int = 0  # tasks allocated in the view of the robot that knows most (each counted once)
     phase: str = "starting"
+
+    @property
+    def tasks_allocated(self) -> int:
+        return min(self.tasks, self.known) if self.known else min(self.tasks, sum(self.allocated.values()))
 
     @property
     def fraction(self) -> float:
         if self.tasks:
-            return min(1.0, sum(self.allocated.values()) / self.tasks)
+            return self.tasks_allocated / self.tasks
         done = sum(min(v, self.robots) for v in self.offs.values())
         return done / max(1, self.rounds * self.robots)
 
@@ -172,6 +177,8 @@ def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], n
         prog.offs[r] = prog.offs.get(r, 0) + 1
         if "allocated" in ev:
             prog.allocated[r] = max(prog.allocated.get(r, 0), ev["allocated"])
+        if type(ev.get("known")) is int:
+            prog.known = max(prog.known, ev["known"])
         w = round_walls.setdefault(r, [now])
         if len(w) == 1:
             w.append(now)

@@ -149,6 +149,9 @@ class Netflood:
             self.results[-1].update(finish(st.round, complete, tick * self.cfg.tick_us))
             if "allocation" in self.results[-1]:
                 extra = {"allocated": len(self.results[-1]["allocation"])}
+            known = getattr(getattr(self.app, "app", None), "allocated", None)
+            if isinstance(known, dict):  # (the tasks allocated in this robot's view so far)
+                extra["known"] = len(known)
         self.events.append({"node": self.node, "tick": tick, "kind": "off", "round": st.round,
                             "slot": tick - st.start, "complete": complete, **extra})
         self.stats = None

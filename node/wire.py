@@ -165,7 +165,7 @@ def _ints(v: Any, lo: int = 0, hi: int | None = None) -> bool:
     return isinstance(v, list) and all(_int(x, lo, hi) for x in v)
 
 
-EVENT_INTS = ("tick", "slot", "allocated", "neighbour")  # optional fields: non-negative integers
+EVENT_INTS = ("tick", "slot", "allocated", "known", "neighbour")  # optional fields: non-negative integers
 
 
 def _whose(obj: Any, n: int, sender: int | None, what: str) -> str | None:

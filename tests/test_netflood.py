@@ -224,3 +224,21 @@ def test_asyn_dbta_over_processes_equals_inproc(tmp_path):
     assert z["dead"] == []
     for key in ("queues", "makespan_s", "convergence_s", "conflicts", "per_round"):
         assert z[key] == i[key], key
+
+
+def test_the_progress_of_an_asynchronous_allocation_never_counts_past_its_tasks():
+    # asyn-DBTA allocates on what arrived in every robot's view, round after round: summing
+    # per-round counts went past the total ("344/140"); progress counts each task once
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    seen = []
+    sc = load("scenarios/paper-static.toml").with_overrides(protocol="netflood", robots=9, tasks=12, seed=2)
+    s = launch(sc, RunOptions(transport="inproc", record=False, on_progress=lambda p: seen.append(
+        (p.tasks_allocated, p.fraction, p.phase))))
+    assert seen and all(0 <= n <= 12 and 0.0 <= f <= 1.0 for n, f, _ in seen)
+    assert seen[-1][0] == s["tasks_allocated"] == 12 and seen[-1][2] == "done"
+    # and virtual_s is what the run spanned: at least the makespan, at most the emulated horizon
+    last_on = max(r["start_tick"] + r["ticks_active"] for r in s["per_round"] if r["ticks_active"]) * s["tick_us"] / 1e6
+    assert last_on < s["emulated_s"] / 2  # the radios were done long before max_rounds ...
+    assert s["virtual_s"] == round(max(last_on, s["makespan_s"]), 6)  # ... the robots' driving counts too
