@@ -152,7 +152,9 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
         "ticks": end_tick,
         "tick_us": cfg.slot_us,
         "active_ticks": sum(x["ticks_active"] for x in rounds),
-        "virtual_s": end_tick * cfg.slot_us / 1e6,
+        # the lockstep's horizon (what every robot steps through); virtual_s (below) is what the
+        # run actually spanned
+        "emulated_s": end_tick * cfg.slot_us / 1e6,
         "wall_s": round(wall_s, 3),
         "hop_diameter": scenario.hop_diameter(),
         "dead": sorted(dead),
@@ -171,6 +173,10 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
     }
     if alloc_run:
         out.update(allocation_metrics(scenario, results, rounds))
+    # the virtual time the run spanned: to the end of its last radio activity, or to the last
+    # task done (robots still drive when their radios are off for good)
+    last_on = max((x["start_tick"] + x["ticks_active"] for x in rounds if x["ticks_active"]), default=0)
+    out["virtual_s"] = round(max(last_on * cfg.slot_us / 1e6, out.get("makespan_s") or 0.0), 6)
     active = out["active_ticks"] * max(1, len(survivors))
     out["messages_per_robot_tick"] = round(sum(out["messages_received"].values()) / active, 3) if active else None
     if scenario.radio.mobility == "follow":

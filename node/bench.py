@@ -31,8 +31,8 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
             "wall_s": med([r["wall_s"] for r in runs]),
             "wall_s_all": [r["wall_s"] for r in runs],
             "startup_s": med(startup),
-            "virtual_s": runs[0]["virtual_s"],
-            "wall_per_virtual_s": med([r["wall_s"] / r["virtual_s"] for r in runs]),
+            "virtual_s": runs[0]["emulated_s"],  # (the lockstep's horizon: what the robots step through)
+            "wall_per_virtual_s": med([r["wall_s"] / r["emulated_s"] for r in runs]),
             "messages_per_robot_tick": med([r["messages_per_robot_tick"] for r in runs
                                            if r.get("messages_per_robot_tick") is not None]),
         })
