@@ -47,8 +47,41 @@ def _save(fig, out: Path, name: str) -> list[Path]:
     return paths
 
 
-def make(results: str | Path, out: str | Path) -> list[Path]:
-    rows = [r for r in read(results) if r["makespan_s"] is not None]
+def left_out(rows: list[dict]) -> list[str]:
+    """What :func:`make` draws no figure of, and why (said, not dropped silently)."""
+    notes = []
+    unfinished = [r for r in rows if r["makespan_s"] is None]
+    if unfinished:
+        notes.append(f"{len(unfinished)} rows without a makespan (runs that allocated nothing): in no figure")
+    done = [r for r in rows if r["makespan_s"] is not None]
+    chaos = [r for r in done if r["protocol"] == "chaos" and r["mobility"] == "fixed" and r["range_m"] == ""]
+    robots = Counter(r["robots"] for r in chaos).most_common(1)[0][0] if chaos else None
+    other = Counter(r["strategy"] for r in chaos if r["robots"] == robots and r["strategy"] not in ("dbta", "ibta", "aata"))
+    if other:
+        notes.append(f"strategies {sorted(other)} at {robots} robots ({sum(other.values())} rows): the paper's "
+                     "figures show DBTA, IBTA and AATA only")
+    odd = Counter(r["robots"] for r in chaos if r["robots"] not in (robots, 10))
+    if odd:
+        notes.append(f"runs with {sorted(odd)} robots ({sum(odd.values())} rows): only {robots} robots (the "
+                     "makespan, convergence and radio-on figures) and 10 (the bids figure) are drawn")
+    if not any(r["robots"] == 10 for r in chaos):
+        notes.append("no 10-robot rows: no bids figure (DBTA_2..5; run the sweep with --robots 10 --strategies "
+                     "dbta2,dbta3,dbta4,dbta5,ibta,aata)")
+    if not any(r["protocol"] == "netflood" for r in done):
+        notes.append("no netflood rows: no syn_vs_asyn figure (run the sweep with --protocols chaos,netflood)")
+    else:
+        nf = Counter(r["strategy"] for r in done if r["protocol"] == "netflood" and r["strategy"] != "dbta")
+        if nf:
+            notes.append(f"netflood rows of {sorted(nf)}: syn_vs_asyn compares DBTA only")
+    return notes
+
+
+def make(results: str | Path, out: str | Path, notes: list[str] | None = None) -> list[Path]:
+    """The figures of a sweep table; what it leaves out is appended to ``notes``."""
+    every = read(results)
+    if notes is not None:
+        notes += left_out(every)
+    rows = [r for r in every if r["makespan_s"] is not None]
     if not rows:
         raise ValueError(f"{results}: no finished rows")
     out = Path(out)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 
 from node.launcher import RunOptions, launch
@@ -32,7 +33,7 @@ def run_cell(path: str, strategy: str, tasks: int, robots: int, seeds: list[int]
     return agg
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--tasks", type=int, default=140)
@@ -40,15 +41,19 @@ def main() -> None:
     ap.add_argument("--pattern", default="static")
     ap.add_argument("--out", default="out/paper-table")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     path = f"scenarios/paper-{args.pattern}.toml"
     seeds = list(range(1, args.seeds + 1))
     cells = []
     t0 = time.monotonic()
-    for strategy in ("dbta", "ibta", "aata"):
-        cells.append(run_cell(path, strategy, args.tasks, args.robots, seeds, args.out))
-    for strategy in ("dbta2", "dbta3", "dbta4", "dbta5", "ibta", "aata"):
-        cells.append(run_cell(path, strategy, args.tasks, 10, seeds, args.out))
+    todo = [(s, args.robots) for s in ("dbta", "ibta", "aata")] + \
+        [(s, 10) for s in ("dbta2", "dbta3", "dbta4", "dbta5", "ibta", "aata")]
+    for k, (strategy, robots) in enumerate(todo, 1):
+        t1 = time.monotonic()
+        cells.append(run_cell(path, strategy, args.tasks, robots, seeds, args.out))
+        # (progress on stderr: the table on stdout stays a table)
+        print(f"[{k}/{len(todo)}] {strategy}, {robots} robots, {len(seeds)} seeds: {time.monotonic() - t1:.1f} s",
+              file=sys.stderr, flush=True)
     print("| strategy | robots | " + " | ".join(METRICS) + " |")
     print("|---|---|" + "---|" * len(METRICS))
     for c in cells:

@@ -73,6 +73,19 @@ def test_figures_from_a_sweep_table(tmp_path):
         assert len(data) > 5000
         assert data.startswith(b"\x89PNG") if p.suffix == ".png" else b"<svg" in data[:2000]
     assert CliRunner().invoke(app, ["figures", str(tmp_path / "missing.csv")]).exit_code == 2
+    # what it draws no figure of, it says (the table has no netflood rows)
+    assert "left out: no netflood rows: no syn_vs_asyn figure" in res.output, res.output
+
+
+def test_figures_say_which_rows_they_leave_out(tmp_path):
+    from analysis import figures
+
+    out = tmp_path / "results.csv"
+    sweep.sweep(sweep.grid(["dbta", "pdbta"], ["static"], [6], [1], robots=9), out, jobs=2)
+    notes: list[str] = []
+    figures.make(out, tmp_path / "fig", notes)
+    assert any("['pdbta']" in n and "DBTA, IBTA and AATA only" in n for n in notes), notes
+    assert any("no 10-robot rows" in n for n in notes), notes
 
 
 def test_a_table_from_before_the_mobility_columns_is_upgraded_and_resumed(tmp_path):
@@ -108,3 +121,13 @@ def test_bad_sweep_axes_get_one_line_errors(tmp_path, args, says):
     res = CliRunner().invoke(app, ["sweep", "-o", str(tmp_path / "x.csv"), *args])
     assert res.exit_code == 2 and says in res.output, res.output
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_paper_table_shows_its_progress(capsys, tmp_path):
+    from analysis import paper_table
+
+    paper_table.main(["--seeds", "1", "--tasks", "3", "--robots", "4", "--out", str(tmp_path / "pt")])
+    out, err = capsys.readouterr()
+    lines = [x for x in err.splitlines() if x.startswith("[")]
+    assert len(lines) == 9 and lines[0].startswith("[1/9] dbta, 4 robots") and lines[-1].startswith("[9/9] aata, 10")
+    assert sum(1 for x in out.splitlines() if x.startswith("| ")) >= 10  # the table itself, on stdout
