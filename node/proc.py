@@ -78,6 +78,9 @@ def main(argv: list[str]) -> int:
     except BusError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback
+        print(f"{args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 def _run(args) -> int:

@@ -90,6 +90,7 @@ def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
     for _ in range(2):
         res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet"])
         assert res.exit_code == 0, res.output
+    assert "next: mrta report" in res.output  # what to do with it
     runs = sorted(p for p in (tmp_path / "out").iterdir() if not p.is_symlink())
     assert len(runs) == 2 and all((p / "run.mcap").exists() for p in runs)
     assert (tmp_path / "out" / "latest").resolve() == runs[-1].resolve()
@@ -108,3 +109,25 @@ def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
     assert res.exit_code == 2 and target.read_text() == "mine\n"
     assert CliRunner().invoke(app, ["compose", "--robots", "2", "-o", str(target), "--force"]).exit_code == 0
     assert "services:" in target.read_text()
+
+
+def test_ctrl_c_ends_a_robot_with_one_line_not_a_traceback():
+    import signal
+    import threading
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config("router", listen=[endpoint])) as router:
+        up = threading.Event()
+        # the robot is waiting at the start barrier once its liveliness token is there
+        sub = router.liveliness().declare_subscriber("mrta/ctrl-c/alive/robot/0", lambda s: up.set(), history=True)
+        p = subprocess.Popen(mrta_argv(["mrta", "node", "--id", "0", "scenarios/line.toml", "--connect", endpoint,
+                                        "--run", "ctrl-c"]), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert up.wait(60), "the robot never came up"
+            p.send_signal(signal.SIGINT)
+            _out, err = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        sub.undeclare()
+    assert p.returncode == 130 and "Traceback" not in err and err.strip().splitlines()[-1] == "node: interrupted", err

@@ -46,6 +46,10 @@ def test_verification_of_a_run_with_a_crash(tmp_path):
     launch(sc, RunOptions(out=tmp_path / "k", transport="zenoh", kill={3: 1}))
     v = replay.verify(tmp_path / "k" / "run.mcap")
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
+    # the robots' own logs tell the run: start, each round, the neighbour lost, the end
+    text = (tmp_path / "k" / "logs" / "robot-2.log").read_text()
+    for says in ("started run", "round 0 complete", "neighbour lost 3", "finished at tick", "exit code 0"):
+        assert says in text, (says, text[-600:])
 
 
 def _rewrite(src, dst, change):

@@ -489,6 +489,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 log.error("robot %d: %s", node, e)
                 token.undeclare()
                 return 3
+        log.info("robot %d: %s run %s: %d neighbours, %d rounds", node, "rejoined" if rejoin else "started",
+                 run_id, len(robot.neighbours), scenario.chaos.rounds)
         code = 0
         if pacer is not None:
             # a rejoining robot's clock: its neighbours' latest tick is now
@@ -505,6 +507,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 robot.extra_result = {"realtime": {**pacer.stats(), "bad_poses": state["bad_poses"]}}
             for topic, data in robot.advance():
                 pubs[topic].put(data)
+                if topic == "event":
+                    _log_event(node, data)
             if robot.mobile:
                 follow_subs()
             if robot.done and robot.neighbours_finished() and (state["acked"] or not state["recorder"]):
@@ -549,7 +553,25 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         token.undeclare()
         for s in subs + list(air_subs.values()):
             s.undeclare()
+    log.info("robot %d: %s at tick %d of %d; exit code %d", node, "finished" if robot.done else "stopped",
+             robot.shim.tick, robot.shim.end_tick, code)
     return code
+
+
+def _log_event(node: int, data: bytes) -> None:
+    """What a robot's log says of its run: each round's end, and what it learnt of others."""
+    try:
+        ev = decode_json(data)
+    except Malformed:
+        return
+    kind = ev.get("kind")
+    if kind == "off":
+        log.info("robot %d: round %s %s at slot %s%s", node, ev.get("round"),
+                 "complete" if ev.get("complete") else "incomplete", ev.get("slot"),
+                 f", {ev['allocated']} tasks allocated" if ev.get("allocated") else "")
+    elif kind in ("neighbour_lost", "neighbour_back", "malformed"):
+        log.warning("robot %d: %s %s at tick %s", node, kind.replace("_", " "),
+                    ev.get("neighbour", ev.get("sender")), ev.get("tick"))
 
 
 def _result_ok(data: bytes, scenario: Scenario, k: int) -> bool:
