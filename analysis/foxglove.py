@@ -1,21 +1,33 @@
-"""``mrta export-foxglove``: the same run with JSON + JSON Schema channels that Foxglove shows.
+"""``mrta export-foxglove``: a run as Foxglove shows robotics data, with Foxglove's own schemas.
 
-msgpack is a registered MCAP message encoding, but Foxglove does not display it, so air
-records become JSON objects (the frame as hex) and each reception report entry becomes its own
-message at its tick's virtual time. Events and results are JSON already and are copied with
-their schemas.
+Written with Foxglove's Python SDK (``foxglove-sdk``: its well-known message schemas, protobuf
+encoded, and its MCAP writer, zstd chunks):
+
+- ``/scene`` (``foxglove.SceneUpdate``), one update per round at the round's start: every robot
+  (a sphere where its radio was that round, labelled; grey once it is dead), every task that has
+  arrived (a cube: grey while unallocated, its robot's colour once allocated, green once done),
+  the radio links of the round (who decoded whom) and each robot's route so far. Open it in a 3D
+  panel.
+- ``/log`` (``foxglove.Log``): every event (round starts and ends, neighbours lost and back,
+  malformed records, kills) for the Log panel, warnings for faults.
+- ``/metrics`` (JSON, with a JSON Schema): per round, robots complete, tasks allocated, radio-on
+  time, frames sent, collisions and captures: plottable series for the Plot panel.
+- ``/air/<k>``, ``/rx/<k>``, ``/event/<k>``, ``/result/<k>`` (JSON, with JSON Schemas): the raw
+  traffic as before (air records with the frame as hex, one message per reception).
+
+``docs/foxglove-layout.json`` opens these in a 3D, a Log and a Plot panel.
 """
 
 from __future__ import annotations
 
+import colorsys
 import json
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
-
 from node.radio import Rx
-from node.wire import ACTION_NAMES, Malformed, decode_air, decode_rx
+from node.wire import ACTION_NAMES, Malformed, decode_air, decode_json, decode_rx
 
+from . import summary as summary_mod
 from .log import Log
 from .replay import scenario_of
 
@@ -24,52 +36,180 @@ SCHEMAS = {
         "node": {"type": "integer"}, "tick": {"type": "integer"}, "horizon": {"type": "integer"},
         "action": {"type": "string", "enum": ["off", "listen", "tx"]}, "frame_hex": {"type": ["string", "null"]},
         "frame_bytes": {"type": "integer"}, "x_m": {"type": "number"}, "y_m": {"type": "number"},
-        "tx_power_dbm": {"type": "number"}}},
+        "tx_power_dbm": {"type": "number"}},
+        "required": ["node", "tick", "horizon", "action", "frame_bytes", "x_m", "y_m", "tx_power_dbm"]},
     "rx": {"type": "object", "title": "mrta.rx", "properties": {
         "node": {"type": "integer"}, "tick": {"type": "integer"},
         "kind": {"type": "string", "enum": [k.name.lower() for k in Rx]},
-        "senders": {"type": "array", "items": {"type": "integer"}}}},
-    "event": {"type": "object", "title": "mrta.event"},
-    "result": {"type": "object", "title": "mrta.result"},
+        "senders": {"type": "array", "items": {"type": "integer"}}}, "required": ["node", "tick", "kind", "senders"]},
+    "event": {"type": "object", "title": "mrta.event", "properties": {
+        "node": {"type": "integer"}, "tick": {"type": "integer"}, "kind": {"type": "string"}},
+        "required": ["node", "kind"]},
+    "result": {"type": "object", "title": "mrta.result", "properties": {
+        "node": {"type": "integer"}, "rounds": {"type": "array"}}, "required": ["node", "rounds"]},
+    "metrics": {"type": "object", "title": "mrta.round_metrics", "properties": {
+        "round": {"type": "integer"}, "robots": {"type": "integer"}, "nodes_complete": {"type": "integer"},
+        "tasks_allocated": {"type": "integer"}, "radio_on_s": {"type": "number"}, "frames_sent": {"type": "integer"},
+        "collisions": {"type": "integer"}, "captures": {"type": "integer"}},
+        "required": ["round", "robots", "nodes_complete", "radio_on_s", "frames_sent", "collisions", "captures"]},
 }
+WARN_EVENTS = {"neighbour_lost", "malformed", "sigkill"}
+
+
+def robot_colour(k: int, n: int) -> tuple[float, float, float]:
+    """Distinct colours for n robots: hues spread evenly, two lightness bands."""
+    h = (k * 0.618033988749895) % 1.0  # golden-ratio steps: neighbours in id differ most
+    return colorsys.hls_to_rgb(h, 0.45 if k % 2 == 0 else 0.6, 0.85)
 
 
 def export(src: str | Path, dst: str | Path) -> dict[str, int]:
+    import foxglove
+    from foxglove.channels import LogChannel, SceneUpdateChannel
+    from foxglove.messages import (Color, CubePrimitive, LinePrimitive, LinePrimitiveLineType, Log as FLog, LogLevel,
+                                   Point3, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive,
+                                   Timestamp, Vector3)
+
     log = Log.read(src)
-    tick_ns = scenario_of(log).tick_us * 1000
+    sc = scenario_of(log)
+    cfg = sc.chaos
+    tick_ns = sc.tick_us * 1000
     counts: dict[str, int] = {}
-    with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="", library="mrta export-foxglove")
-        for name, meta in log.metadata.items():
-            w.add_metadata(name, meta)
-        schema_ids = {t: w.register_schema(s["title"], "jsonschema", json.dumps(s).encode()) for t, s in SCHEMAS.items()}
-        channels: dict[str, int] = {}
+    ctx = foxglove.Context()
+    writer = foxglove.open_mcap(str(dst), allow_overwrite=True, context=ctx)
+    for name, meta in log.metadata.items():
+        writer.write_metadata(name, meta)
+    schemas = {t: foxglove.Schema(name=s["title"], encoding="jsonschema", data=json.dumps(s).encode())
+               for t, s in SCHEMAS.items()}
+    raw: dict[str, object] = {}
 
-        def put(topic: str, node: int, obj: dict, log_ns: int, pub_ns: int) -> None:
-            name = f"/{topic}/{node}"
-            if name not in channels:
-                channels[name] = w.register_channel(name, "json", schema_ids[topic])
-            w.add_message(channels[name], log_time=log_ns, publish_time=pub_ns,
-                          data=json.dumps(obj, separators=(",", ":")).encode())
-            counts[topic] = counts.get(topic, 0) + 1
+    def put(topic: str, node: int | None, obj: dict, log_ns: int) -> None:
+        name = f"/{topic}" + (f"/{node}" if node is not None else "")
+        ch = raw.get(name)
+        if ch is None:
+            ch = raw[name] = foxglove.Channel(name, schema=schemas[topic], message_encoding="json", context=ctx)
+        ch.log(json.dumps(obj, separators=(",", ":")).encode(), log_time=log_ns)
+        counts[topic] = counts.get(topic, 0) + 1
 
-        for m in log.messages:
-            try:
-                if m.topic == "air":
-                    r = decode_air(m.data)
-                    put("air", m.node, {"node": r.node, "tick": r.tick, "horizon": r.horizon,
-                                        "action": ACTION_NAMES[r.action], "frame_hex": r.frame.hex() if r.frame else None,
-                                        "frame_bytes": len(r.frame or b""), "x_m": r.x_m, "y_m": r.y_m,
-                                        "tx_power_dbm": r.tx_power_dbm}, m.log_time_ns, m.publish_time_ns)
-                elif m.topic == "rx":
-                    node, entries = decode_rx(m.data)
-                    for t, kind, senders in entries:
-                        put("rx", node, {"node": node, "tick": t, "kind": Rx(kind).name.lower(),
-                                         "senders": list(senders)}, t * tick_ns, m.publish_time_ns)
-                elif m.topic in ("event", "result"):
-                    put(m.topic, m.node, json.loads(m.data), m.log_time_ns, m.publish_time_ns)
-            except (Malformed, ValueError):
-                counts["skipped"] = counts.get("skipped", 0) + 1
-        w.finish()
+    scene = SceneUpdateChannel("/scene", context=ctx)
+    logs = LogChannel("/log", context=ctx)
+    results: dict[int, dict] = {}
+    track: dict[int, dict[int, tuple[float, float]]] = {}  # robot -> round -> position
+    events = []
+    for m in log.messages:
+        try:
+            if m.topic == "air":
+                r = decode_air(m.data)
+                track.setdefault(r.node, {}).setdefault(cfg.round_of(r.tick), (r.x_m, r.y_m))
+                put("air", m.node, {"node": r.node, "tick": r.tick, "horizon": r.horizon,
+                                    "action": ACTION_NAMES[r.action], "frame_hex": r.frame.hex() if r.frame else None,
+                                    "frame_bytes": len(r.frame or b""), "x_m": r.x_m, "y_m": r.y_m,
+                                    "tx_power_dbm": r.tx_power_dbm}, m.log_time_ns)
+            elif m.topic == "rx":
+                node, entries = decode_rx(m.data)
+                for t, kind, senders in entries:
+                    put("rx", node, {"node": node, "tick": t, "kind": Rx(kind).name.lower(), "senders": list(senders)},
+                        t * tick_ns)
+            elif m.topic in ("event", "result"):
+                obj = decode_json(m.data)
+                put(m.topic, m.node, obj, m.log_time_ns)
+                if m.topic == "event":
+                    events.append((m.log_time_ns, obj))
+                elif isinstance(obj.get("node"), int) and isinstance(obj.get("rounds"), list):
+                    results.setdefault(obj["node"], obj)
+        except (Malformed, ValueError, TypeError, KeyError):
+            counts["skipped"] = counts.get("skipped", 0) + 1
+
+    def ts(ns: int) -> Timestamp:
+        return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+    for ns, ev in events:
+        kind = str(ev.get("kind"))
+        extra = {k: v for k, v in ev.items() if k not in ("node", "kind", "tick")}
+        logs.log(FLog(timestamp=ts(ns), level=LogLevel.Warning if kind in WARN_EVENTS else LogLevel.Info,
+                      message=f"{kind} " + " ".join(f"{k}={v}" for k, v in extra.items()),
+                      name=f"robot {ev.get('node')}"), log_time=ns)
+        counts["log"] = counts.get("log", 0) + 1
+
+    summary = summary_mod.build(sc, results, transport="export", wall_s=0.0, run_id="", dead=[])
+    metrics = foxglove.Channel("/metrics", schema=schemas["metrics"], message_encoding="json", context=ctx)
+    tasks = {t.id: t for t in sc.task_list()} if cfg.app == "alloc" else {}
+    won: dict[int, tuple[int, int]] = {}  # task -> (round allocated, winner)
+    finish: dict[int, int] = {}  # task -> finish us
+    for k, res in results.items():
+        for x in res["rounds"]:
+            for t, w in (x.get("allocation") or {}).items() if x.get("applied", True) else ():
+                if str(t).isdigit() and int(t) not in won:
+                    won[int(t)] = (x["round"], w)
+        for q in res.get("queue") or []:
+            finish[q[0]] = min(finish.get(q[0], q[2]), q[2])
+    queues = {int(k): q for k, q in (summary.get("queues") or {}).items()}
+    starts = sc.positions()
+    n = sc.n
+    colours = [robot_colour(k, n) for k in range(n)]
+    last_round_of = {k: max(track[k]) if k in track else -1 for k in range(n)}
+    ident = Quaternion(x=0, y=0, z=0, w=1)
+
+    def pose(x: float, y: float, z: float = 0.0) -> Pose:
+        return Pose(position=Vector3(x=x, y=y, z=z), orientation=ident)
+
+    def colour(rgb, a: float = 1.0) -> Color:
+        return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
+
+    size = max(2.0, sc.radio.range_m / 8)
+    for row in summary["per_round"]:
+        r = row["round"]
+        ns = cfg.round_start_tick(r) * tick_ns
+        now_us = cfg.round_start_tick(r) * cfg.slot_us
+        stamp = ts(ns)
+        ents = []
+        where = {}
+        for k in range(n):
+            past = [e for e in track.get(k, {}) if e <= r]
+            x, y = track[k][max(past)] if past else starts[k]
+            where[k] = (x, y)
+            dead = last_round_of[k] < r
+            rgb = (0.55, 0.55, 0.55) if dead else colours[k]
+            ents.append(SceneEntity(timestamp=stamp, frame_id="world", id=f"robot/{k}",
+                                    spheres=[SpherePrimitive(pose=pose(x, y, size / 2), size=Vector3(x=size, y=size, z=size),
+                                                             color=colour(rgb))],
+                                    texts=[TextPrimitive(pose=pose(x, y, size * 1.5), billboard=True, font_size=12.0,
+                                                         scale_invariant=True, color=colour((1, 1, 1)),
+                                                         text=f"{k}" + (" (dead)" if dead else ""))]))
+        for t, task in tasks.items():
+            if task.arrival_us > now_us:
+                continue
+            if t in finish and finish[t] <= now_us:
+                rgb, a = (0.2, 0.8, 0.2), 0.6
+            elif t in won and won[t][0] < r:
+                rgb, a = colours[won[t][1]] if 0 <= won[t][1] < n else (0.5, 0.5, 0.5), 1.0
+            else:
+                rgb, a = (0.6, 0.6, 0.6), 1.0
+            ents.append(SceneEntity(timestamp=stamp, frame_id="world", id=f"task/{t}", cubes=[
+                CubePrimitive(pose=pose(task.x_m, task.y_m, size / 2), size=Vector3(x=size, y=size, z=size),
+                              color=colour(rgb, a))]))
+        pts = []
+        for a_, b_ in row.get("links") or []:
+            if a_ in where and b_ in where:
+                pts += [Point3(x=where[a_][0], y=where[a_][1], z=0.2), Point3(x=where[b_][0], y=where[b_][1], z=0.2)]
+        ents.append(SceneEntity(timestamp=stamp, frame_id="world", id="links", lines=[
+            LinePrimitive(type=LinePrimitiveLineType.LineList, pose=pose(0, 0), thickness=1.5, scale_invariant=True,
+                          points=pts, color=colour((0.3, 0.6, 1.0), 0.8))] if pts else []))
+        for k, q in queues.items():
+            so_far = [t for t in q if t in won and won[t][0] < r and t in tasks]
+            if not so_far:
+                continue
+            route = [Point3(x=starts[k][0], y=starts[k][1], z=0.1)] + \
+                [Point3(x=tasks[t].x_m, y=tasks[t].y_m, z=0.1) for t in so_far]
+            ents.append(SceneEntity(timestamp=stamp, frame_id="world", id=f"route/{k}", lines=[
+                LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=pose(0, 0), thickness=2.0,
+                              scale_invariant=True, points=route, color=colour(colours[k], 0.9))]))
+        scene.log(SceneUpdate(entities=ents), log_time=ns)
+        counts["scene"] = counts.get("scene", 0) + 1
+        metrics.log(json.dumps({
+            "round": r, "robots": len(row["completion_slots"]), "nodes_complete": row["nodes_complete"],
+            "tasks_allocated": row.get("tasks_allocated", 0), "radio_on_s": round(sum(row["radio_on_s"].values()), 6),
+            "frames_sent": row["frames_sent"], "collisions": row["collisions"], "captures": row["captures"]}).encode(),
+            log_time=ns)
+        counts["metrics"] = counts.get("metrics", 0) + 1
+    writer.close()
     return counts

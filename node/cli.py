@@ -487,9 +487,10 @@ def report(
 @app.command("export-foxglove")
 def export_foxglove(
     log_file: Path = typer.Argument(..., help="A run's MCAP log."),
-    out: Path = typer.Argument(..., help="MCAP file to write (JSON channels)."),
+    out: Path = typer.Argument(..., help="MCAP file to write."),
 ) -> None:
-    """The same run with JSON + JSON Schema channels that Foxglove displays."""
+    """The run for Foxglove: a 3D scene (robots, tasks, links, routes), Log messages and per-round metrics with
+    Foxglove's schemas, and the raw traffic as JSON (open with docs/foxglove-layout.json)."""
     from analysis import foxglove
 
     _need_file(log_file)

@@ -136,32 +136,68 @@ def test_publish_puts_the_recorded_traffic_back_in_time_order(tmp_path):
     assert [k for k, _ in got] == [f"mrta/replayed/{m.topic}/{m.node}" for m in ordered]
 
 
-def test_export_foxglove_gives_json_channels_with_schemas(tmp_path):
+def _decoders(reader):
+    """A message class per protobuf schema of an MCAP file, built from the schema's own descriptors."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    out = {}
+    for sid, schema in reader.get_summary().schemas.items():
+        if schema.encoding == "protobuf":
+            fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+            pool = descriptor_pool.DescriptorPool()
+            for fd in fds.file:
+                pool.Add(fd)
+            out[sid] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    return out
+
+
+def test_export_foxglove_uses_foxglove_schemas_and_every_message_validates(tmp_path):
     import json
 
+    import jsonschema
     from mcap.reader import make_reader
 
-    good = run(tmp_path, "f", path="scenarios/line.toml")
+    good = run(tmp_path, "f", strategy="dbta", tasks=8, robots=9)
     out = tmp_path / "fox.mcap"
     res = CliRunner().invoke(app, ["export-foxglove", str(good), str(out)])
     assert res.exit_code == 0, res.output
     log = Log.read(good)
     n_air = sum(1 for m in log.messages if m.topic == "air")
     n_rx = sum(len(decode_rx(m.data)[1]) for m in log.messages if m.topic == "rx")
-    seen = {"air": 0, "rx": 0, "event": 0, "result": 0}
+    n_ev = sum(1 for m in log.messages if m.topic == "event")
+    seen: dict[str, int] = {}
+    scenes, levels = [], set()
     with open(out, "rb") as f:
         reader = make_reader(f)
+        decoders = _decoders(reader)
         for schema, channel, msg in reader.iter_messages():
-            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
-            obj = json.loads(msg.data)
             topic = channel.topic.split("/")[1]
-            seen[topic] += 1
-            if topic == "rx":
-                assert obj["kind"] in ("silence", "rx", "collision", "lost")
-                assert msg.log_time == obj["tick"] * 4000 * 1000
-            if topic == "air" and obj["action"] == "tx":
-                assert len(bytes.fromhex(obj["frame_hex"])) == obj["frame_bytes"] > 0
-    assert seen["air"] == n_air and seen["rx"] == n_rx and seen["result"] == 8 and seen["event"] > 0
+            seen[topic] = seen.get(topic, 0) + 1
+            if channel.message_encoding == "json":
+                assert schema.encoding == "jsonschema"
+                obj = json.loads(msg.data)
+                jsonschema.validate(obj, json.loads(schema.data))  # every JSON message against its schema
+                if topic == "rx":
+                    assert msg.log_time == obj["tick"] * 4500 * 1000  # (paper-static: 4.5 ms slots)
+            else:  # Foxglove's well-known schemas, protobuf: every message parses against its schema
+                assert channel.message_encoding == "protobuf" and schema.name in ("foxglove.SceneUpdate", "foxglove.Log")
+                m = decoders[schema.id].FromString(msg.data)
+                assert m.ListFields(), topic
+                if schema.name == "foxglove.SceneUpdate":
+                    scenes.append(m)
+                else:
+                    levels.add(m.level)
+    assert seen["air"] == n_air and seen["rx"] == n_rx and seen["result"] == 9 and seen["log"] == n_ev == seen["event"]
+    summary = json.loads(good.with_name("summary.json").read_text())
+    assert seen["scene"] == seen["metrics"] == len(summary["per_round"])
+    first, last = scenes[0], scenes[-1]
+    ids = [e.id for e in first.entities]
+    assert sum(i.startswith("robot/") for i in ids) == 9 and sum(i.startswith("task/") for i in ids) == 8
+    # by the end every task is some robot's, on a route that starts at that robot
+    last_ids = {e.id for e in last.entities}
+    assert {f"route/{k}" for k, q in summary["queues"].items() if q} <= last_ids
+    assert any(e.id == "links" and e.lines and e.lines[0].points for e in first.entities)
+
 
 
 # --- re-execution: what the robots did, not only what they heard ---------------------------------
