@@ -99,6 +99,8 @@ def run(
     realtime: bool = typer.Option(False, "--realtime", help="Robots pace ticks to the wall clock (as robocars do)."),
     bound_s: float = typer.Option(-1.0, "--bound", help="Seconds of OR-Tools search for the optimum beside the "
                                   "run (summary.json 'bound'); 0: none; default 2 s up to 40 tasks, else none."),
+    foxglove: Optional[int] = typer.Option(None, "--foxglove", help="Serve the run live to Foxglove on this port "
+                                           "(WebSocket, ws://127.0.0.1:PORT): events, robots, per-round metrics."),
     secure: bool = typer.Option(False, "--secure", help="zenoh: TLS, a random password per robot and per-robot access "
                                 "control (made in OUT/secure)."),
     protocol: Optional[str] = typer.Option(None, "--protocol", help="chaos (default) or netflood (override)."),
@@ -155,13 +157,25 @@ def run(
         restarts = _parse_kill(restart, sc.n, "--restart", sc.chaos.rounds)
         if any(r < 0 for r in restarts.values()):
             _fail("--restart: expected ROBOT@ROUND (e.g. 3@5)")
+        live = None
+        if foxglove is not None:
+            from .live import LiveView
+
+            try:
+                live = LiveView(sc, port=foxglove)
+            except Exception as e:  # (the SDK's own error: most often the port in use)
+                _fail(f"--foxglove {foxglove}: cannot serve there ({str(e).splitlines()[0][:120]}); pick another port")
+            console.print(f"live view: ws://127.0.0.1:{live.port} (Foxglove: Open connection)")
         try:
-            summary = launch(sc, RunOptions(out=out, transport=transport, kill=_parse_kill(kill, sc.n, rounds=sc.chaos.rounds),
+            summary = launch(sc, RunOptions(out=out, transport=transport, live=live, kill=_parse_kill(kill, sc.n, rounds=sc.chaos.rounds),
                                             restart=restarts, realtime=realtime, on_progress=show,
                                             secure=secure, bound_s=bound_s if bound_s >= 0 else
                                             (2.0 if sc.chaos.app == "alloc" and len(sc.task_list()) <= 40 else 0.0)))
         except (ValueError, BusError) as e:
             _fail(str(e))
+        finally:
+            if live is not None:
+                live.close()
     table = Table(title=f"{summary['scenario']} - {summary['robots']} robots, seed {summary['seed']}, "
                         f"{summary['transport']}")
     if summary["app"] == "alloc":

@@ -49,6 +49,7 @@ class Progress:
     allocated: dict[int, int] = field(default_factory=dict)  # round -> tasks allocated (max over robots)
     known: int = 0  # tasks allocated in the view of the robot that knows most (each counted once)
     phase: str = "starting"
+    live: object | None = None  # mrta run --foxglove: a node.live.LiveView fed every accepted event
 
     @property
     def tasks_allocated(self) -> int:
@@ -71,6 +72,7 @@ class RunOptions:
     listen: str | None = None  # the embedded router's endpoint (default: a free loopback port)
     users: Path | None = None  # user:password file: robot k logs in as robot<k>, the recorder as recorder
     bound_s: float = 0.0  # allocation runs: seconds of OR-Tools search for the optimum beside the run (0: none)
+    live: object | None = None  # a node.live.LiveView (mrta run --foxglove): events served live to Foxglove
     secure: bool = False  # TLS, random passwords and per-robot access control, made in <out>/secure (node.secure)
     realtime: bool = False  # robots pace ticks to the wall clock (and drive: cmd/pose topics)
     kill: dict[int, int] = field(default_factory=dict)  # robot -> round at whose start it is SIGKILLed (-1: at once)
@@ -169,6 +171,8 @@ def _timing(round_walls: dict[int, list[float]], t0: float, summary: dict) -> di
 
 
 def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], now: float) -> None:
+    if prog.live is not None:
+        prog.live.on_event(ev)
     r = ev.get("round")
     if ev.get("kind") == "round_start" and r is not None:
         w = round_walls.setdefault(r, [now])
@@ -252,7 +256,10 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     from .transport import inproc
 
     t0 = time.monotonic()
-    prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running", tasks=_n_tasks(scenario))
+    prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running", tasks=_n_tasks(scenario),
+                    live=opts.live)
+    if opts.live is not None:
+        opts.live.dead = prog.dead  # (the view greys the robots the launcher knows dead)
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"}) \
@@ -329,7 +336,9 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     conf = make_config("router", listen=[endpoint], file=router_file if router_file.exists() else None)
     if opts.users:  # the router checks logins against the same file
         conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(opts.users)))
-    prog = Progress(scenario.chaos.rounds, scenario.n, tasks=_n_tasks(scenario))
+    prog = Progress(scenario.chaos.rounds, scenario.n, tasks=_n_tasks(scenario), live=opts.live)
+    if opts.live is not None:
+        opts.live.dead = prog.dead  # (the view greys the robots the launcher knows dead)
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     rejects = Rejects()

@@ -343,3 +343,46 @@ def test_logs_and_exports_are_zstd_compressed_and_read_as_before(tmp_path):
         assert chunks and {c.compression for c in chunks} == {"zstd"}, path
         assert sum(len(c.data) for c in chunks) < sum(c.uncompressed_size for c in chunks) / 2  # it pays
     assert replay.verify(good).ok
+
+
+def test_a_live_run_is_served_to_a_foxglove_websocket_client(tmp_path):
+    # a real WebSocket client on Foxglove's protocol: it sees the server, the channels advertised,
+    # subscribes, and receives the run's messages while the run goes on (the run starts once the
+    # server has the subscription: no sleeping to synchronise)
+    import json
+
+    import websockets.sync.client as wsc
+
+    from node.live import LiveView
+
+    sc = load("scenarios/line.toml")
+    live = LiveView(sc, port=0)
+    got: dict[str, int] = {}
+    try:
+        with wsc.connect(f"ws://127.0.0.1:{live.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            info = json.loads(ws.recv(timeout=30))
+            assert info["op"] == "serverInfo" and info["name"].startswith("mrta")
+            channels = {}
+            while set(channels) != {"/log", "/scene", "/metrics"}:
+                msg = json.loads(ws.recv(timeout=30))
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            assert channels["/log"]["schemaName"] == "foxglove.Log"
+            assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": i, "channelId": c["id"]} for i, c in enumerate(channels.values())]}))
+            assert live.wait_subscribed(3, 30)
+            by_sub = {i: t for i, t in enumerate(channels)}
+            launch(sc, RunOptions(out=tmp_path / "run", transport="inproc", live=live))
+            # every message the view sent reaches the client: binary messageData (opcode 1, then
+            # the subscription id)
+            want = sum(live.sent.values())
+            for _ in range(want):
+                data = ws.recv(timeout=30)
+                assert isinstance(data, bytes) and data[0] == 1
+                topic = by_sub[int.from_bytes(data[1:5], "little")]
+                got[topic] = got.get(topic, 0) + 1
+    finally:
+        live.close()
+    events = sum(1 for m in Log.read(tmp_path / "run" / "run.mcap").messages if m.topic == "event")
+    assert got["/log"] == events and got["/scene"] == sc.chaos.rounds and got["/metrics"] == sc.n * sc.chaos.rounds

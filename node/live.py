@@ -1,0 +1,118 @@
+"""``mrta run --foxglove``: a running fleet on Foxglove's WebSocket protocol, live.
+
+A :class:`LiveView` serves (with Foxglove's own SDK) what the launcher learns while the robots
+run, on the topics the export uses: ``/log`` (``foxglove.Log``: every event as it arrives,
+faults as warnings), ``/scene`` (``foxglove.SceneUpdate``: the robots where they started, grey
+once dead, at every round start) and ``/metrics`` (JSON: per round, robots done and complete,
+tasks allocated so far). Open Foxglove, "Open connection", ``ws://HOST:PORT``. The launcher
+sees events and results, not the radio: links, positions that follow the robots and routes
+are in the export of the finished run (``mrta export-foxglove``).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+from .scenario import Scenario
+
+METRICS_SCHEMA = {"type": "object", "title": "mrta.live_round", "properties": {
+    "round": {"type": "integer"}, "robots_done": {"type": "integer"}, "robots_complete": {"type": "integer"},
+    "tasks_allocated": {"type": "integer"}}, "required": ["round", "robots_done", "robots_complete"]}
+
+
+class LiveView:
+    def __init__(self, scenario: Scenario, port: int = 8765, host: str = "127.0.0.1"):
+        import foxglove
+        from foxglove.channels import LogChannel, SceneUpdateChannel
+
+        self.sc = scenario
+        self.ctx = foxglove.Context()
+        self._subs = threading.Condition()
+        self.subscriptions = 0  # channels subscribed by clients so far (tests wait on it)
+        view = self
+
+        class Listener(foxglove.ServerListener):
+            def on_subscribe(self, client, channel) -> None:
+                with view._subs:
+                    view.subscriptions += 1
+                    view._subs.notify_all()
+
+        self.server = foxglove.start_server(name=f"mrta {scenario.name}", host=host, port=port, context=self.ctx,
+                                            server_listener=Listener())
+        self.log_ch = LogChannel("/log", context=self.ctx)
+        self.scene_ch = SceneUpdateChannel("/scene", context=self.ctx)
+        schema = foxglove.Schema(name=METRICS_SCHEMA["title"], encoding="jsonschema",
+                                 data=json.dumps(METRICS_SCHEMA).encode())
+        self.metrics_ch = foxglove.Channel("/metrics", schema=schema, message_encoding="json", context=self.ctx)
+        self.dead: set[int] = set()  # (the launcher puts its own set of dead robots here)
+        self.rounds: dict[int, list[int]] = {}  # round -> [robots done, robots complete]
+        self.known = 0
+        self._scene_round = -1
+        self._lock = threading.Lock()
+        self.sent = {"log": 0, "scene": 0, "metrics": 0}
+
+    def wait_subscribed(self, count: int, timeout_s: float) -> bool:
+        """Until clients have subscribed to ``count`` channels (False on timeout)."""
+        with self._subs:
+            return self._subs.wait_for(lambda: self.subscriptions >= count, timeout_s)
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    def close(self) -> None:
+        self.server.stop()
+
+    def _ns(self, ev: dict) -> int:
+        t = ev.get("tick")
+        return (t if type(t) is int and t >= 0 else 0) * self.sc.tick_us * 1000
+
+    def on_event(self, ev: dict) -> None:
+        """An event the launcher accepted (checked: node, kind and ints are of the run)."""
+        from foxglove.messages import Log, LogLevel, Timestamp
+
+        with self._lock:
+            ns = self._ns(ev)
+            kind = str(ev.get("kind"))
+            extra = " ".join(f"{k}={v}" for k, v in ev.items() if k not in ("node", "kind", "tick"))
+            self.log_ch.log(Log(timestamp=Timestamp(sec=ns // 10 ** 9, nsec=ns % 10 ** 9),
+                                level=LogLevel.Warning if kind in ("neighbour_lost", "malformed", "sigkill")
+                                else LogLevel.Info, message=f"{kind} {extra}", name=f"robot {ev.get('node')}"),
+                            log_time=time.time_ns())
+            self.sent["log"] += 1
+            r = ev.get("round")
+            if kind == "round_start" and type(r) is int and r > self._scene_round:
+                self._scene_round = r
+                self._scene(ns)
+            elif kind == "off" and type(r) is int:
+                row = self.rounds.setdefault(r, [0, 0])
+                row[0] += 1
+                row[1] += bool(ev.get("complete"))
+                if type(ev.get("known")) is int:
+                    self.known = max(self.known, ev["known"])
+                self.metrics_ch.log(json.dumps({"round": r, "robots_done": row[0], "robots_complete": row[1],
+                                                "tasks_allocated": self.known}).encode(), log_time=time.time_ns())
+                self.sent["metrics"] += 1
+
+    def _scene(self, ns: int) -> None:
+        from foxglove.messages import (Color, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive,
+                                       TextPrimitive, Timestamp, Vector3)
+
+        from analysis.foxglove import robot_colour
+
+        stamp = Timestamp(sec=ns // 10 ** 9, nsec=ns % 10 ** 9)
+        q = Quaternion(x=0, y=0, z=0, w=1)
+        size = max(2.0, self.sc.radio.range_m / 8)
+        ents = []
+        for k, (x, y) in enumerate(self.sc.positions()):
+            rgb = (0.55, 0.55, 0.55) if k in self.dead else robot_colour(k, self.sc.n)
+            ents.append(SceneEntity(timestamp=stamp, frame_id="world", id=f"robot/{k}", spheres=[
+                SpherePrimitive(pose=Pose(position=Vector3(x=x, y=y, z=size / 2), orientation=q),
+                                size=Vector3(x=size, y=size, z=size), color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1))],
+                texts=[TextPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=size * 1.5), orientation=q), billboard=True,
+                                     font_size=12.0, scale_invariant=True, color=Color(r=1, g=1, b=1, a=1),
+                                     text=f"{k}" + (" (dead)" if k in self.dead else ""))]))
+        self.scene_ch.log(SceneUpdate(entities=ents), log_time=time.time_ns())
+        self.sent["scene"] += 1
