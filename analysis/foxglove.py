@@ -15,7 +15,8 @@ encoded, and its MCAP writer, zstd chunks):
 - ``/air/<k>``, ``/rx/<k>``, ``/event/<k>``, ``/result/<k>`` (JSON, with JSON Schemas): the raw
   traffic as before (air records with the frame as hex, one message per reception).
 
-``docs/foxglove-layout.json`` opens these in a 3D, a Log and a Plot panel.
+``docs/foxglove-layout.json`` opens these in a 3D, a Log and a Plot panel. :func:`serve` sends
+the same channels live over Foxglove's WebSocket protocol (``mrta replay --foxglove PORT``).
 """
 
 from __future__ import annotations
@@ -62,22 +63,89 @@ def robot_colour(k: int, n: int) -> tuple[float, float, float]:
     return colorsys.hls_to_rgb(h, 0.45 if k % 2 == 0 else 0.6, 0.85)
 
 
+class _Kept:
+    """A channel whose messages are kept, to be sent later in time order (serve)."""
+
+    def __init__(self, channel, kept: list):
+        self.channel, self.kept = channel, kept
+
+    def log(self, msg, log_time: int) -> None:
+        self.kept.append((log_time, len(self.kept), self.channel, msg))
+
+
 def export(src: str | Path, dst: str | Path) -> dict[str, int]:
+    """Write the Foxglove MCAP of the run log ``src`` to ``dst``; returns the messages per channel kind."""
+    import foxglove
+
+    log = Log.read(src)
+    ctx = foxglove.Context()
+    writer = foxglove.open_mcap(str(dst), allow_overwrite=True, context=ctx)
+    for name, meta in log.metadata.items():
+        writer.write_metadata(name, meta)
+    counts = _build(log, ctx, None)
+    writer.close()
+    return counts
+
+
+def serve(src: str | Path, port: int = 8765, speed: float = 1.0, host: str = "127.0.0.1",
+          on_ready=None, on_message=None, subscribers: int = 1, wait_s: float | None = None) -> dict[str, int]:
+    """Serve the same channels live over Foxglove's WebSocket protocol, in virtual-time order at
+    ``speed`` times real time (0: as fast as possible), once clients have subscribed to
+    ``subscribers`` channels (waiting ``wait_s`` at most; None: as long as it takes).
+    ``on_ready(server)`` is called once the server listens; ``on_message(sent, total)`` after
+    each message."""
+    import time
+
+    import foxglove
+
+    from node.live import Subscriptions
+
+    log = Log.read(src)
+    ctx = foxglove.Context()
+    subs = Subscriptions()
+    server = foxglove.start_server(name=f"mrta replay {Path(src).name}", host=host, port=port, context=ctx,
+                                   server_listener=subs.listener)
+    try:
+        kept: list = []
+        counts = _build(log, ctx, kept)
+        kept.sort(key=lambda k: (k[0], k[1]))
+        if on_ready is not None:
+            on_ready(server)
+        if subscribers and not subs.wait(subscribers, wait_s):
+            raise TimeoutError(f"no Foxglove client subscribed within {wait_s:g} s")
+        start = time.monotonic()
+        first = kept[0][0] if kept else 0
+        for sent, (ns, _seq, channel, msg) in enumerate(kept, 1):
+            if speed > 0:
+                delay = start + (ns - first) / 1e9 / speed - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)  # pacing to the wall clock is the point of --speed
+            channel.log(msg, log_time=ns)
+            if on_message is not None:
+                on_message(sent, len(kept))
+        # everything is sent: keep serving until the clients have gone (stopping at once could
+        # drop what is still on its way to them)
+        subs.wait_idle(wait_s)
+    finally:
+        server.stop()
+    return counts
+
+
+def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
+    """Every message of the export, logged on ``ctx``'s channels (or kept, with ``kept``)."""
     import foxglove
     from foxglove.channels import LogChannel, SceneUpdateChannel
     from foxglove.messages import (Color, CubePrimitive, LinePrimitive, LinePrimitiveLineType, Log as FLog, LogLevel,
                                    Point3, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive,
                                    Timestamp, Vector3)
 
-    log = Log.read(src)
+    def chan(c):
+        return c if kept is None else _Kept(c, kept)
+
     sc = scenario_of(log)
     cfg = sc.chaos
     tick_ns = sc.tick_us * 1000
     counts: dict[str, int] = {}
-    ctx = foxglove.Context()
-    writer = foxglove.open_mcap(str(dst), allow_overwrite=True, context=ctx)
-    for name, meta in log.metadata.items():
-        writer.write_metadata(name, meta)
     schemas = {t: foxglove.Schema(name=s["title"], encoding="jsonschema", data=json.dumps(s).encode())
                for t, s in SCHEMAS.items()}
     raw: dict[str, object] = {}
@@ -86,12 +154,12 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
         name = f"/{topic}" + (f"/{node}" if node is not None else "")
         ch = raw.get(name)
         if ch is None:
-            ch = raw[name] = foxglove.Channel(name, schema=schemas[topic], message_encoding="json", context=ctx)
+            ch = raw[name] = chan(foxglove.Channel(name, schema=schemas[topic], message_encoding="json", context=ctx))
         ch.log(json.dumps(obj, separators=(",", ":")).encode(), log_time=log_ns)
         counts[topic] = counts.get(topic, 0) + 1
 
-    scene = SceneUpdateChannel("/scene", context=ctx)
-    logs = LogChannel("/log", context=ctx)
+    scene = chan(SceneUpdateChannel("/scene", context=ctx))
+    logs = chan(LogChannel("/log", context=ctx))
     results: dict[int, dict] = {}
     track: dict[int, dict[int, tuple[float, float]]] = {}  # robot -> round -> position
     events = []
@@ -131,7 +199,7 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
         counts["log"] = counts.get("log", 0) + 1
 
     summary = summary_mod.build(sc, results, transport="export", wall_s=0.0, run_id="", dead=[])
-    metrics = foxglove.Channel("/metrics", schema=schemas["metrics"], message_encoding="json", context=ctx)
+    metrics = chan(foxglove.Channel("/metrics", schema=schemas["metrics"], message_encoding="json", context=ctx))
     tasks = {t.id: t for t in sc.task_list()} if cfg.app == "alloc" else {}
     won: dict[int, tuple[int, int]] = {}  # task -> (round allocated, winner)
     finish: dict[int, int] = {}  # task -> finish us
@@ -211,5 +279,4 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
             "frames_sent": row["frames_sent"], "collisions": row["collisions"], "captures": row["captures"]}).encode(),
             log_time=ns)
         counts["metrics"] = counts.get("metrics", 0) + 1
-    writer.close()
     return counts

@@ -246,7 +246,9 @@ def replay(
     verify: bool = typer.Option(False, "--verify", help="Recompute every reception, re-execute every robot and check all it sent, recompute the summary; exit 1 on any difference."),
     summary: Optional[Path] = typer.Option(None, "--summary", help="summary.json to compare (default: beside the log)."),
     publish: bool = typer.Option(False, "--publish", help="Put the recorded traffic back on a Zenoh bus."),
-    speed: float = typer.Option(1.0, "--speed", help="With --publish: times real time (0 = as fast as possible)."),
+    foxglove: Optional[int] = typer.Option(None, "--foxglove", help="Serve the run to Foxglove on this port "
+                                           "(WebSocket, the channels of export-foxglove) at --speed."),
+    speed: float = typer.Option(1.0, "--speed", help="With --publish or --foxglove: times real time (0 = as fast as possible)."),
     connect: list[str] = typer.Option([], "--connect", help="With --publish: Zenoh endpoint(s)."),
     run_id: Optional[str] = typer.Option(None, "--run", help="With --publish: run id for the keys (default: the recorded one)."),
 ) -> None:
@@ -257,8 +259,8 @@ def replay(
 
     console = Console()
     _need_file(log_file)
-    if not verify and not publish:
-        _fail("say --verify and/or --publish")
+    if not verify and not publish and foxglove is None:
+        _fail("say --verify, --publish and/or --foxglove PORT")
     code = 0
     if verify:
         try:
@@ -297,6 +299,16 @@ def replay(
         except BusError as e:
             _fail(str(e))
         console.print(f"published {n} messages")
+    if foxglove is not None:
+        from analysis import foxglove as foxglove_mod
+
+        try:
+            counts = foxglove_mod.serve(log_file, foxglove, speed, on_ready=lambda srv: console.print(
+                f"serving ws://127.0.0.1:{srv.port} (Foxglove: Open connection; it starts once you subscribe) "
+                f"at {speed:g}x"))
+        except RuntimeError as e:  # (the SDK's: most often the port in use)
+            _fail(f"--foxglove {foxglove}: cannot serve there ({str(e).splitlines()[0][:120]}); pick another port")
+        console.print("served " + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
     raise typer.Exit(code)
 
 

@@ -22,6 +22,42 @@ METRICS_SCHEMA = {"type": "object", "title": "mrta.live_round", "properties": {
     "tasks_allocated": {"type": "integer"}}, "required": ["round", "robots_done", "robots_complete"]}
 
 
+class Subscriptions:
+    """Counts the channel subscriptions of a Foxglove server's clients (its ``listener``)."""
+
+    def __init__(self):
+        import foxglove
+
+        self._cond = threading.Condition()
+        self.count = 0  # subscriptions ever made
+        self.active = 0  # subscriptions now (a client that disconnects unsubscribes)
+        counter = self
+
+        class Listener(foxglove.ServerListener):
+            def on_subscribe(self, client, channel) -> None:
+                with counter._cond:
+                    counter.count += 1
+                    counter.active += 1
+                    counter._cond.notify_all()
+
+            def on_unsubscribe(self, client, channel) -> None:
+                with counter._cond:
+                    counter.active -= 1
+                    counter._cond.notify_all()
+
+        self.listener = Listener()
+
+    def wait(self, count: int, timeout_s: float | None) -> bool:
+        """Until clients have subscribed to ``count`` channels (False on timeout)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.count >= count, timeout_s)
+
+    def wait_idle(self, timeout_s: float | None) -> bool:
+        """Until every client has unsubscribed or gone (False on timeout)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.active <= 0, timeout_s)
+
+
 class LiveView:
     def __init__(self, scenario: Scenario, port: int = 8765, host: str = "127.0.0.1"):
         import foxglove
@@ -29,18 +65,9 @@ class LiveView:
 
         self.sc = scenario
         self.ctx = foxglove.Context()
-        self._subs = threading.Condition()
-        self.subscriptions = 0  # channels subscribed by clients so far (tests wait on it)
-        view = self
-
-        class Listener(foxglove.ServerListener):
-            def on_subscribe(self, client, channel) -> None:
-                with view._subs:
-                    view.subscriptions += 1
-                    view._subs.notify_all()
-
+        self.subscriptions = Subscriptions()  # (tests wait on it)
         self.server = foxglove.start_server(name=f"mrta {scenario.name}", host=host, port=port, context=self.ctx,
-                                            server_listener=Listener())
+                                            server_listener=self.subscriptions.listener)
         self.log_ch = LogChannel("/log", context=self.ctx)
         self.scene_ch = SceneUpdateChannel("/scene", context=self.ctx)
         schema = foxglove.Schema(name=METRICS_SCHEMA["title"], encoding="jsonschema",
@@ -54,9 +81,7 @@ class LiveView:
         self.sent = {"log": 0, "scene": 0, "metrics": 0}
 
     def wait_subscribed(self, count: int, timeout_s: float) -> bool:
-        """Until clients have subscribed to ``count`` channels (False on timeout)."""
-        with self._subs:
-            return self._subs.wait_for(lambda: self.subscriptions >= count, timeout_s)
+        return self.subscriptions.wait(count, timeout_s)
 
     @property
     def port(self) -> int:

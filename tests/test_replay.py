@@ -386,3 +386,42 @@ def test_a_live_run_is_served_to_a_foxglove_websocket_client(tmp_path):
         live.close()
     events = sum(1 for m in Log.read(tmp_path / "run" / "run.mcap").messages if m.topic == "event")
     assert got["/log"] == events and got["/scene"] == sc.chaos.rounds and got["/metrics"] == sc.n * sc.chaos.rounds
+
+
+def test_a_recorded_run_is_served_to_a_foxglove_client_in_time_order(tmp_path):
+    import json
+    import threading
+
+    import websockets.sync.client as wsc
+
+    from analysis import foxglove
+
+    good = run(tmp_path, "s", path="scenarios/line.toml")
+    ready = threading.Event()
+    port = {}
+
+    def on_ready(server):  # (serve then waits for the client's subscription before sending)
+        port["p"] = server.port
+        ready.set()
+
+    counts = {}
+    t = threading.Thread(target=lambda: counts.update(foxglove.serve(good, port=0, speed=0, on_ready=on_ready,
+                                                                      wait_s=60)))
+    t.start()
+    assert ready.wait(60)
+    got = 0
+    with wsc.connect(f"ws://127.0.0.1:{port['p']}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        channels = {}
+        while "/scene" not in channels or "/log" not in channels or "/metrics" not in channels:
+            msg = json.loads(ws.recv(timeout=30))
+            if msg["op"] == "advertise":
+                channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/scene"]}]}))
+        times = []
+        while len(times) < 2:  # line.toml: 2 rounds, one scene each
+            data = ws.recv(timeout=30)
+            if isinstance(data, bytes) and data[0] == 1:
+                times.append(int.from_bytes(data[5:13], "little"))
+                got += 1
+    t.join(60)
+    assert got == counts["scene"] == 2 and times == sorted(times)
