@@ -12,8 +12,22 @@ import typer
 from .errors import BusError
 from .scenario import Scenario, ScenarioError, load
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, context_settings={"help_option_names": ["-h", "--help"]},
                   help="Consensus-based multi-robot task allocation over an emulated synchronous-transmission radio.")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"mrta {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
+    """Consensus-based multi-robot task allocation over an emulated synchronous-transmission radio."""
 
 REPO = Path(__file__).resolve().parent.parent
 DEMO = REPO / "scenarios" / "demo.toml"

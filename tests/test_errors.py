@@ -131,3 +131,18 @@ def test_ctrl_c_ends_a_robot_with_one_line_not_a_traceback():
                 p.kill()
         sub.undeclare()
     assert p.returncode == 130 and "Traceback" not in err and err.strip().splitlines()[-1] == "node: interrupted", err
+
+
+def test_every_command_has_help_with_h_and_the_app_a_version():
+    from typer.testing import CliRunner
+
+    from node import __version__
+    from node.cli import app
+
+    res = CliRunner().invoke(app, ["--version"])
+    assert res.exit_code == 0 and res.output.strip() == f"mrta {__version__}"
+    names = [c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands]
+    assert {"run", "node", "record", "router", "replay", "bound", "report"} <= set(names)
+    for name in names:
+        res = CliRunner().invoke(app, [name, "-h"])
+        assert res.exit_code == 0 and "usage" in res.output.lower(), (name, res.output[-300:])
