@@ -236,22 +236,44 @@ def run(
         raise typer.Exit(1)
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
-                             "help_option_names": []})
-def node(ctx: typer.Context) -> None:
-    """One robot process on a Zenoh bus (what the launcher starts; what a robocar runs). See `mrta node --help`."""
-    from .proc import main as proc_main
-
-    raise typer.Exit(proc_main(["node", *ctx.args]))
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
-                               "help_option_names": []})
-def record(ctx: typer.Context) -> None:
-    """The recorder process: every message of a run into one MCAP file. See `mrta record --help`."""
-    from .proc import main as proc_main
 
-    raise typer.Exit(proc_main(["record", *ctx.args]))
+
+def _process_command(name: str) -> None:
+    """``mrta node``, ``record``, ``router``: typer commands built from the same option table as
+    the launcher's fast argparse path (:data:`node.proc.OPTIONS`), so the two cannot drift."""
+    import inspect
+
+    from . import proc
+
+    types = {int: Optional[int], float: float, str: Optional[str], bool: bool, list: Optional[list[str]]}
+    params, notes = [], {}
+    for o in proc.OPTIONS[name]:
+        env = f" (default: ${o.env})" if o.env else ""
+        if not o.flag:
+            default = typer.Argument(None, help=o.help + env, show_default=False)
+        elif o.kind is bool:
+            default = typer.Option(False, o.flag, help=o.help)
+        else:
+            default = typer.Option(... if o.required else (None if o.kind is list else o.default), o.flag,
+                                   help=o.help + env + (f" One of: {', '.join(o.choices)}." if o.choices else ""),
+                                   show_default=o.default is not None and o.kind is not list)
+        params.append(inspect.Parameter(o.dest, inspect.Parameter.KEYWORD_ONLY, default=default))
+        notes[o.dest] = types[o.kind]
+
+    def command(**values) -> None:
+        raise typer.Exit(proc.run(proc.namespace(name, values)))
+
+    command.__signature__ = inspect.Signature(params)
+    command.__annotations__ = notes
+    command.__doc__ = proc.HELP[name]
+    command.__name__ = name
+    app.command(name)(command)
+
+
+for _name in ("node", "record", "router"):
+    _process_command(_name)
 
 
 @app.command()
@@ -338,13 +360,6 @@ def _int_range(text: str, what: str) -> list[int]:
         _fail(f"{what}: expected N, N,M,... or LO..HI[:STEP], got {text!r}")
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
-                               "help_option_names": []})
-def router(ctx: typer.Context) -> None:
-    """A Zenoh router in this process, from a broker-configs file. See `mrta router --help`."""
-    from .proc import main as proc_main
-
-    raise typer.Exit(proc_main(["router", *ctx.args]))
 
 
 @app.command()
@@ -600,7 +615,25 @@ def bench(
 
 
 def main() -> None:
-    app()
+    """The console script. Usage errors (a bad value, an unknown option) are one line on stderr,
+    exit code 2, as every other error of ours."""
+    import sys
+
+    try:
+        from click.exceptions import UsageError
+    except ImportError:  # (typer 0.2x carries its own click)
+        from typer._click.exceptions import UsageError
+
+    try:
+        code = app(prog_name="mrta", standalone_mode=False)
+    except UsageError as e:
+        where = f"{e.ctx.command_path}: " if getattr(e, "ctx", None) is not None else ""
+        typer.echo(f"error: {where}{e.format_message()} (see -h)", err=True)
+        sys.exit(2)
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

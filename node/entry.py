@@ -1,16 +1,13 @@
-"""The ``mrta`` console script: process entry points go straight to :mod:`node.proc`
-(no typer import), everything else to the typer app in :mod:`node.cli`."""
+"""The ``mrta`` console script: the typer app in :mod:`node.cli`, every command alike.
+
+The processes the launcher starts skip it (``python -m node.proc``, argparse over the same
+option table): 25 robot processes start at once on a small machine, and typer's import would
+cost each of them about 40 ms."""
 
 from __future__ import annotations
 
-import sys
-
 
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] in ("node", "record", "router"):
-        from .proc import main as proc_main
-
-        sys.exit(proc_main(sys.argv[1:]))
     from .cli import main as cli_main
 
     cli_main()

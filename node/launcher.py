@@ -343,7 +343,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     results: dict[int, dict] = {}
     rejects = Rejects()
     q: queue.SimpleQueue = queue.SimpleQueue()
-    py = [sys.executable, "-m", "node.entry"]  # = `mrta`, without typer
+    py = [sys.executable, "-m", "node.proc"]  # = `mrta node/record`, without typer (the same options)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     procs: dict[int, subprocess.Popen] = {}
     restarted: dict[int, int] = {}  # robot -> exit code of its killed process

@@ -1,8 +1,10 @@
-"""Entry points of the long-running processes: ``mrta node`` (one robot) and ``mrta record``.
+"""Entry points of the long-running processes: ``mrta node`` (one robot), ``mrta record`` and
+``mrta router``.
 
-They are parsed with argparse, not typer, so that a robot process starts in a tenth of the
-time: 25 of them start at once on a small machine (and on a Raspberry Pi). ``mrta`` dispatches
-here before importing anything heavy (see :mod:`node.entry`).
+Their options are one table (:data:`OPTIONS`) with two front ends: the typer app's commands
+(:mod:`node.cli`, what people type, with the help style of every other command) and argparse
+for the processes the launcher starts (``python -m node.proc node ...``), which so skip typer's
+import: 25 of them start at once on a small machine (and on a Raspberry Pi).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import logging
 import os
 import sys
+from typing import Any, NamedTuple
 
 from .errors import BusError
 from .scenario import ScenarioError, load
@@ -18,61 +21,98 @@ from .scenario import ScenarioError, load
 COMMANDS = ("node", "record", "router")
 
 
-def _env(name: str, default=None):
-    return os.environ.get(name) or default
+class Opt(NamedTuple):
+    """One option of a process command, for both front ends: ``mrta node`` etc. (the typer app,
+    :mod:`node.cli`) and the launcher's children (``python -m node.proc``, argparse: fast)."""
+    flag: str  # "--id"; "" for the positional scenario
+    dest: str
+    kind: type  # int, float, str, bool (a flag) or list (repeatable)
+    default: Any
+    help: str
+    env: str | None = None  # where the default comes from, if set
+    choices: tuple[str, ...] | None = None
+    required: bool = False
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", default=_env("MRTA_SCENARIO"),
-                   help="scenario TOML file (default: $MRTA_SCENARIO)")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; default: $MRTA_CONNECT, "
-                        "comma-separated)")
-    p.add_argument("--run", dest="run_id", default=_env("MRTA_RUN"),
-                   help="run id shared by every process (default: $MRTA_RUN, else the scenario name)")
-    p.add_argument("--user", default=_env("MRTA_USER"), help="Zenoh user name (secured routers; default: $MRTA_USER)")
-    p.add_argument("--password", default=_env("MRTA_PASSWORD"), help="Zenoh password (default: $MRTA_PASSWORD)")
-    p.add_argument("--robots", type=int, default=None, help="override robots.count")
-    p.add_argument("--seed", type=int, default=None, help="override scenario.seed")
-    p.add_argument("--strategy", default=None, help="override allocation.strategy")
-    p.add_argument("--tasks", type=int, default=None, help="override tasks.count")
-    p.add_argument("--pattern", default=None, help="override tasks.pattern")
-    p.add_argument("--mobility", default=None, help="override radio.mobility (fixed or follow)")
-    p.add_argument("--protocol", default=None, help="override scenario.protocol (chaos, netflood)")
-    p.add_argument("--config", default=None, help="Zenoh JSON5 config file (see broker-configs/)")
-    p.add_argument("--mode", default="client", choices=("client", "peer"), help="Zenoh session mode")
-    p.add_argument("--connect-timeout", type=float, default=60.0,
-                   help="seconds to keep retrying the endpoints when the router is not up yet")
+COMMON = (
+    Opt("", "scenario", str, None, "Scenario TOML file.", env="MRTA_SCENARIO"),
+    Opt("--connect", "connect", list, None, "Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
+        "default: $MRTA_CONNECT, comma-separated)."),
+    Opt("--run", "run_id", str, None, "Run id shared by every process (default: the scenario name).", env="MRTA_RUN"),
+    Opt("--user", "user", str, None, "Zenoh user name (secured routers).", env="MRTA_USER"),
+    Opt("--password", "password", str, None, "Zenoh password.", env="MRTA_PASSWORD"),
+    Opt("--robots", "robots", int, None, "Override robots.count."),
+    Opt("--seed", "seed", int, None, "Override scenario.seed."),
+    Opt("--strategy", "strategy", str, None, "Override allocation.strategy."),
+    Opt("--tasks", "tasks", int, None, "Override tasks.count."),
+    Opt("--pattern", "pattern", str, None, "Override tasks.pattern."),
+    Opt("--mobility", "mobility", str, None, "Override radio.mobility (fixed or follow)."),
+    Opt("--protocol", "protocol", str, None, "Override scenario.protocol (chaos, netflood)."),
+    Opt("--config", "config", str, None, "Zenoh JSON5 config file (see broker-configs/; a secured run's "
+        "<user>.json5 carries the login and CA)."),
+    Opt("--mode", "mode", str, "client", "Zenoh session mode.", choices=("client", "peer")),
+    Opt("--connect-timeout", "connect_timeout", float, 60.0,
+        "Seconds to keep retrying the endpoints when the router is not up yet."),
+)
+OPTIONS = {
+    "node": (Opt("--id", "id", str, None, "Robot id, 0-based.", env="MRTA_ID"), *COMMON,
+             Opt("--start-timeout", "start_timeout", float, 120.0, "Seconds to wait for every participant."),
+             Opt("--stall-timeout", "stall_timeout", float, 120.0, "Seconds without any message before giving up."),
+             Opt("--realtime", "realtime", bool, False, "Pace ticks to the wall clock; drive a real robot: goals out "
+                 "on cmd/<id>, poses in on pose/<id>."),
+             Opt("--arrive-m", "arrive_m", float, 1.0, "With --realtime: a task is reached within this distance (m)."),
+             Opt("--rejoin", "rejoin", bool, False, "The run is already going (this robot died and is started "
+                 "again): no start barrier; its neighbours take it back and it joins at the next round, with no "
+                 "memory.")),
+    "record": (*COMMON, Opt("--out", "out", str, None, "MCAP file to write.", required=True),
+               Opt("--realtime", "realtime", bool, False, "The run's robots are --realtime (said in the log's "
+                   "metadata: replay cannot re-execute robots that drove real robots).")),
+    "router": (Opt("--config", "config", str, None, "Zenoh JSON5 config (see broker-configs/)."),
+               Opt("--listen", "listen", list, [], "Listen endpoint (repeatable).")),
+}
+HELP = {"node": "One robot process on a Zenoh bus (what the launcher starts; what a robocar runs).",
+        "record": "The recorder process: every message of a run into one MCAP file.",
+        "router": "A Zenoh router in this process (where no zenohd is at hand), from a broker-configs file."}
+
+
+def _env(name: str | None, default=None):
+    return (os.environ.get(name) if name else None) or default
 
 
 def parser() -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="mrta")
     sub = top.add_subparsers(dest="command", required=True)
-    n = sub.add_parser("node", help="one robot process on a Zenoh bus (what the launcher starts; what a robocar runs)")
-    n.add_argument("--id", type=int, default=_env("MRTA_ID"), help="robot id, 0-based (default: $MRTA_ID)")
-    _common(n)
-    n.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for every participant")
-    n.add_argument("--stall-timeout", type=float, default=120.0, help="seconds without any message before giving up")
-    n.add_argument("--realtime", action="store_true",
-                   help="pace ticks to the wall clock; drive a real robot: goals out on cmd/<id>, poses in on pose/<id>")
-    n.add_argument("--arrive-m", type=float, default=1.0, help="with --realtime: a task is reached within this distance")
-    n.add_argument("--rejoin", action="store_true",
-                   help="the run is already going (this robot died and is started again): no start barrier; its "
-                        "neighbours take it back and it joins at the next round, with no memory")
-    r = sub.add_parser("record", help="the recorder process: every message of a run into one MCAP file")
-    _common(r)
-    r.add_argument("--out", required=True, help="MCAP file to write")
-    r.add_argument("--realtime", action="store_true",
-                   help="the run's robots are --realtime (said in the log's metadata: replay cannot re-execute "
-                        "robots that drove real robots)")
-    z = sub.add_parser("router", help="a Zenoh router in this process (where no zenohd is at hand)")
-    z.add_argument("--config", default=None, help="Zenoh JSON5 config (see broker-configs/)")
-    z.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="listen endpoint (repeatable)")
+    for name, opts in OPTIONS.items():
+        p = sub.add_parser(name, help=HELP[name])
+        for o in opts:
+            if not o.flag:
+                p.add_argument(o.dest, nargs="?", default=_env(o.env, o.default), help=o.help)
+            elif o.kind is bool:
+                p.add_argument(o.flag, dest=o.dest, action="store_true", help=o.help)
+            elif o.kind is list:
+                p.add_argument(o.flag, dest=o.dest, action="append", default=o.default, metavar="ENDPOINT",
+                               help=o.help)
+            else:
+                p.add_argument(o.flag, dest=o.dest, type=o.kind, default=_env(o.env, o.default), choices=o.choices,
+                               required=o.required, help=o.help)
     return top
 
 
+def namespace(command: str, values: dict[str, Any]) -> argparse.Namespace:
+    """The arguments of ``command`` from already-parsed values (the typer front end), the
+    environment filling what was not given, as argparse's defaults do."""
+    out = {"command": command}
+    for o in OPTIONS[command]:
+        v = values.get(o.dest)
+        out[o.dest] = _env(o.env, o.default) if v is None and o.env else (o.default if v is None else v)
+    return argparse.Namespace(**out)
+
+
 def main(argv: list[str]) -> int:
-    args = parser().parse_args(argv)
+    return run(parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
     except BusError as e:
@@ -127,3 +167,7 @@ def _run(args) -> int:
                                    connect_timeout_ms=int(args.connect_timeout * 1000),
                                    user=args.user, password=args.password), args.out,
                         {"transport": "zenoh", **({"realtime": "true"} if args.realtime else {})})
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

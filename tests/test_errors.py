@@ -146,3 +146,26 @@ def test_every_command_has_help_with_h_and_the_app_a_version():
     for name in names:
         res = CliRunner().invoke(app, [name, "-h"])
         assert res.exit_code == 0 and "usage" in res.output.lower(), (name, res.output[-300:])
+
+
+def test_usage_errors_of_any_command_are_one_line():
+    _one_line_error(_mrta("node", "--robots", "x"), "mrta node: Invalid value for '--robots'")
+    _one_line_error(_mrta("record", "scenarios/line.toml"), "mrta record: Missing option '--out'")
+    _one_line_error(_mrta("nosuch"), "No such command 'nosuch'")
+    _one_line_error(_mrta("run", "scenarios/line.toml", "--transport", "bogus"), "--transport: expected one of")
+
+
+def test_process_commands_have_the_apps_help_style_and_the_launchers_fast_path_the_same_options():
+    # `mrta node -h` is the typer app's (as every command's); the launcher's children parse the
+    # same option table with argparse (python -m node.proc), which skips typer's import
+    from node import proc
+
+    typer_help = _mrta("node", "-h").stdout
+    assert "Usage: mrta node" in typer_help and "Robot id, 0-based." in typer_help and "$MRTA_ID" in typer_help
+    import sys
+
+    fast = subprocess.run([sys.executable, "-m", "node.proc", "node", "-h"], capture_output=True, text=True,
+                          timeout=60).stdout
+    for o in proc.OPTIONS["node"]:
+        if o.flag:
+            assert o.flag in typer_help and o.flag in fast, o.flag
