@@ -166,21 +166,27 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
     ``workers``: processes to spread the robots over (default: one per core; each robot's
     re-execution is independent of the others'). ``realtime``: the robots were ``--realtime``
     (with an allocation, driving real robots: not re-executable)."""
-    n = sc.n
     procs, results = processes_of(messages, sc)
+    out = _reexecute(sc, procs, results, truncated, workers, realtime)
+    # every record that does not follow on from its robot's others, flagged however well it is
+    # made (a forged frame, a forged "finished", a replayed record)
+    for k, ps in procs.items():
+        for p in ps:
+            for i, r in p.foreign:
+                out.foreign.add(i)
+                out.divergences.append(Divergence(r.tick, k, _FOREIGN.format(r.tick, r.horizon)))
+    out.divergences.sort(key=lambda d: (d.node, d.tick))
+    return out
+
+
+def _reexecute(sc: Scenario, procs, results, truncated: bool, workers: int | None, realtime: bool) -> Reexecution:
+    n = sc.n
     if sc.chaos.app == "alloc" and (realtime or any("realtime" in r for rs in results.values() for r in rs)):
         # robots that drove real robots: their allocation followed the poses the robots
         # reported (pose/<k>, wall-clock timed), which are not in the log
-        out = Reexecution(incomplete=["not re-executed: a realtime allocation run (each robot's application "
-                                      "followed its real robot's poses, which the log does not hold)"])
-        for k, ps in procs.items():
-            for p in ps:
-                for i, r in p.foreign:
-                    out.foreign.add(i)
-                    out.divergences.append(Divergence(r.tick, k, _FOREIGN.format(r.tick, r.horizon)))
-        return out
+        return Reexecution(incomplete=["not re-executed: a realtime allocation run (each robot's application "
+                                       "followed its real robot's poses, which the log does not hold)"])
     sources = {j: [_Source(p.records) for p in ps] for j, ps in procs.items()}
-    foreign = {i for ps in procs.values() for p in ps for i, _r in p.foreign}
     workers = min(workers or os.cpu_count() or 1, n)
     # (forked workers share the decoded log; never fork a process that holds a Zenoh session)
     if workers > 1 and "zenoh" not in sys.modules and "fork" in multiprocessing.get_all_start_methods() \
@@ -200,12 +206,8 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
             out.incomplete += part.incomplete
             for key, c in part.checked.items():
                 out.checked[key] += c
-        out.divergences.sort(key=lambda d: (d.node, d.tick))
-        out.foreign = foreign
         return out
-    out = _robots(range(n), (sc, procs, results, sources, truncated))
-    out.foreign = foreign
-    return out
+    return _robots(range(n), (sc, procs, results, sources, truncated))
 
 
 _SHARED = None  # what forked workers re-execute from
@@ -352,13 +354,13 @@ class _Run:
             if not any(self._feed(j, need) for j in waiting):
                 stalled = (need, waiting)
                 break
-        self._compare(stalled, stop)
+        self._compare(stalled)
 
     # --- comparing ---------------------------------------------------------------------------
     def _flag(self, tick: int, what: str) -> None:
         self.out.divergences.append(Divergence(tick, self.k, what))
 
-    def _compare(self, stalled, stop) -> None:
+    def _compare(self, stalled) -> None:
         proc, robot, k = self.proc, self.robot, self.k
         reached = robot.shim.tick if not robot.done else HORIZON_END
         if stalled is not None:
@@ -371,17 +373,12 @@ class _Run:
                 self._flag(need, why)
         # what both got to: everything a complete process did, else up to where either stopped
         upto = min(reached, proc.reach) if not (robot.done and proc.finished) else HORIZON_END
-        for _i, r in proc.foreign:  # (every one: a forged record is flagged however well it is made)
-            self._flag(r.tick, _FOREIGN.format(r.tick, r.horizon))
         rec_tx = [(r.tick, r.frame, r.x_m, r.y_m, r.tx_power_dbm) for r in proc.records if r.action == TX]
         mine = [t for t in self.tx if t[0] < upto]
         theirs = [t for t in rec_tx if t[0] < upto]
         self.out.checked["frames"] += len(theirs)
         if mine != theirs:
-            i = next((x for x, (a, b) in enumerate(zip(mine, theirs)) if a != b), min(len(mine), len(theirs)))
-            a = mine[i] if i < len(mine) else None
-            b = theirs[i] if i < len(theirs) else None
-            tick = min(x[0] for x in (a, b) if x is not None)
+            _i, a, b, tick = _first_difference(mine, theirs, lambda t: t[0])
             if b is None or (a is not None and a[0] > b[0]):
                 what = f"the log holds a frame the robot did not send ({len(b[1])} bytes)"
             elif a is None or a[0] < b[0]:
@@ -402,13 +399,13 @@ class _Run:
             # (what the transport counted is the run's: taken from the result the launcher kept)
             kept = self.recorded_results[0] if self.recorded_results else {}
             self.out.results[k] = {**self.result, **{f: kept[f] for f in TRANSPORT_FIELDS if f in kept}}
+        from .replay import _compare  # (replay imports this module)
+
         for r in self.recorded_results:
             self.out.checked["results"] += 1
             if self.result is None:
                 self._flag(reached, "the log holds a result of a robot whose re-execution did not finish")
                 continue
-            from .replay import _compare
-
             diffs = _compare({a: b for a, b in r.items() if a not in TRANSPORT_FIELDS},
                              {a: b for a, b in self.result.items() if a not in TRANSPORT_FIELDS})
             if set(self.result) - set(r) - TRANSPORT_FIELDS:
@@ -423,11 +420,17 @@ class _Run:
         self.out.checked[counter] += len(theirs)
         if mine == theirs or (not complete and mine[:len(theirs)] == theirs):
             return
-        i = next((x for x, (a, b) in enumerate(zip(mine, theirs)) if a != b), min(len(mine), len(theirs)))
-        a = mine[i] if i < len(mine) else None
-        b = theirs[i] if i < len(theirs) else None
-        tick = min(tick_of(x) for x in (a, b) if x is not None)
+        i, a, b, tick = _first_difference(mine, theirs, tick_of)
         self._flag(tick, f"{what} {i}: logged {_show(b)}, re-executed {_show(a)}")
+
+
+def _first_difference(mine: list, theirs: list, tick_of) -> tuple[int, object, object, int]:
+    """Where two different sequences first differ: (index, re-executed item, logged item, its
+    tick); an item is None where one sequence ended."""
+    i = next((x for x, (a, b) in enumerate(zip(mine, theirs)) if a != b), min(len(mine), len(theirs)))
+    a = mine[i] if i < len(mine) else None
+    b = theirs[i] if i < len(theirs) else None
+    return i, a, b, min(tick_of(x) for x in (a, b) if x is not None)
 
 
 def _tick(ev: dict) -> int:
