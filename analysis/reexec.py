@@ -99,10 +99,12 @@ class Reexecution:
     checked: dict[str, int] = field(default_factory=lambda: {"frames": 0, "receptions": 0, "events": 0, "results": 0})
     incomplete: list[str] = field(default_factory=list)  # robots the log let re-execute only in part
     foreign: set[int] = field(default_factory=set)  # log indices of records that do not follow on from their robot's others
+    decoded: list = field(default_factory=list)  # every log message decoded (None: malformed), by index
 
 
-def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict[int, list[dict]]]:
-    """Split each robot's messages into its processes; results apart, per robot.
+def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict[int, list[dict]], list]:
+    """Split each robot's messages into its processes; results apart, per robot; and every
+    message decoded (None where it is not: malformed), for the verifier's own pass.
 
     A robot's records, in the order it published them, tile its ticks: each starts where the
     one before ended. A record that does not is foreign (kept apart, flagged), except the first
@@ -115,22 +117,25 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
     rx: dict[int, list] = {k: [] for k in range(n)}
     events: dict[int, list] = {k: [] for k in range(n)}
     results: dict[int, list[dict]] = {}
+    decoded: list = [None] * len(messages)
     for i, m in enumerate(messages):
         if not 0 <= m.node < n:
             continue
         try:
             if m.topic == "air":
-                rec = decode_air(m.data, expect_node=m.node)
+                rec = decoded[i] = decode_air(m.data, expect_node=m.node)
                 if rec.horizon <= end_tick or rec.horizon == HORIZON_END:  # (else malformed: no robot took it)
                     air[m.node].append((i, rec))
             elif m.topic == "rx":
-                node, entries = decode_rx(m.data)
+                node, entries = decoded[i] = decode_rx(m.data)
                 if node == m.node:
                     rx[m.node].append((i, [(t, int(k), tuple(s)) for t, k, s in entries]))
             elif m.topic == "event":
-                events[m.node].append((i, decode_event(m.data, n, m.node)))
+                decoded[i] = decode_event(m.data, n, m.node)
+                events[m.node].append((i, decoded[i]))
             elif m.topic == "result":
-                results.setdefault(m.node, []).append(decode_result(m.data, n, rounds, m.node))
+                decoded[i] = decode_result(m.data, n, rounds, m.node)
+                results.setdefault(m.node, []).append(decoded[i])
         except (ValueError, TypeError):
             continue  # malformed: counted by the verifier's own pass
     procs: dict[int, list[Process]] = {}
@@ -157,7 +162,7 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
         for i, ev in events[k]:
             ps[bisect.bisect_right(starts, i) - 1].events.append(ev)
         procs[k] = ps
-    return procs, results
+    return procs, results, decoded
 
 
 def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int | None = None,
@@ -166,8 +171,9 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
     ``workers``: processes to spread the robots over (default: one per core; each robot's
     re-execution is independent of the others'). ``realtime``: the robots were ``--realtime``
     (with an allocation, driving real robots: not re-executable)."""
-    procs, results = processes_of(messages, sc)
+    procs, results, decoded = processes_of(messages, sc)
     out = _reexecute(sc, procs, results, truncated, workers, realtime)
+    out.decoded = decoded
     # every record that does not follow on from its robot's others, flagged however well it is
     # made (a forged frame, a forged "finished", a replayed record)
     for k, ps in procs.items():

@@ -30,7 +30,7 @@ from typing import Callable
 from node import radio
 from node.radio import Rx, Tx
 from node.scenario import Scenario, parse
-from node.wire import HORIZON_END, TX, Malformed, decode_air, decode_event, decode_result, decode_rx
+from node.wire import HORIZON_END, TX, Malformed
 
 from . import summary as summary_mod
 from .log import Log
@@ -113,7 +113,7 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     reported: dict[int, list] = defaultdict(list)
     lost: dict[int, dict[int, list]] = defaultdict(dict)  # robot -> neighbour -> [from, to) not heard
     results: dict[int, dict] = {}
-    n, rounds = sc.n, sc.chaos.rounds
+    n = sc.n
     # every robot run again first: it also tells which records do not follow on from their
     # robot's others (forged or replayed), which no robot's reception is checked against
     rex = reexecute(sc, log.messages, truncated=bool(log.truncated),
@@ -121,11 +121,14 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     foreign = v.foreign = rex.foreign
     for i, m in enumerate(log.messages):
         v.records += 1
+        d = rex.decoded[i]  # (decoded and checked once, by the re-execution's split)
         try:
             if not 0 <= m.node < n:
                 raise Malformed(f"a message of robot {m.node}, not in this run")
+            if d is None and m.topic in ("air", "rx", "event", "result"):
+                raise Malformed(f"a {m.topic} message that does not decode")
             if m.topic == "air":
-                rec = decode_air(m.data, expect_node=m.node)
+                rec = d
                 if foreign and i in foreign:
                     continue
                 if rec.horizon > sc.chaos.end_tick and rec.horizon != HORIZON_END:
@@ -135,12 +138,12 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
                     txs_at[rec.tick].append(Tx(rec.node, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame))
                     tx_ticks[rec.node].append(rec.tick)
             elif m.topic == "rx":
-                node, entries = decode_rx(m.data)
+                node, entries = d
                 if node != m.node:
                     raise Malformed(f"reception report of robot {node} under robot {m.node}")
                 reported[node].extend(entries)
             elif m.topic == "event":
-                ev = decode_event(m.data, n, m.node)
+                ev = d
                 if ev.get("kind") == "neighbour_lost":  # not heard from this tick ...
                     lost[ev["node"]].setdefault(ev["neighbour"], []).append([ev["tick"], None])
                 elif ev.get("kind") == "neighbour_back" and not ev.get("refused"):  # ... to this one
@@ -148,8 +151,7 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
                     if spans and spans[-1][1] is None:
                         spans[-1][1] = ev["tick"]
             elif m.topic == "result":
-                r = decode_result(m.data, n, rounds, m.node)
-                results.setdefault(r["node"], r)  # (the launcher keeps the first, too)
+                results.setdefault(d["node"], d)  # (the launcher keeps the first, too)
         except (Malformed, KeyError, TypeError, ValueError):
             v.malformed += 1
     # every reported reception, recomputed
