@@ -63,6 +63,56 @@ def robot_colour(k: int, n: int) -> tuple[float, float, float]:
     return colorsys.hls_to_rgb(h, 0.45 if k % 2 == 0 else 0.6, 0.85)
 
 
+# --- messages the export and the live view (node.live) share ------------------------------------
+
+DEAD_GREY = (0.55, 0.55, 0.55)
+
+
+def timestamp(ns: int):
+    from foxglove.messages import Timestamp
+
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def pose(x: float, y: float, z: float = 0.0):
+    from foxglove.messages import Pose, Quaternion, Vector3
+
+    return Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=0, y=0, z=0, w=1))
+
+
+def colour(rgb, a: float = 1.0):
+    from foxglove.messages import Color
+
+    return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
+
+
+def marker_size(sc) -> float:
+    """Robots' and tasks' size in the scene (m): visible at the scale of the radio range."""
+    return max(2.0, sc.radio.range_m / 8)
+
+
+def event_log(ev: dict, ns: int):
+    """An event as a ``foxglove.Log`` (faults as warnings)."""
+    from foxglove.messages import Log, LogLevel
+
+    kind = str(ev.get("kind"))
+    extra = " ".join(f"{k}={v}" for k, v in ev.items() if k not in ("node", "kind", "tick"))
+    return Log(timestamp=timestamp(ns), level=LogLevel.Warning if kind in WARN_EVENTS else LogLevel.Info,
+               message=f"{kind} {extra}", name=f"robot {ev.get('node')}")
+
+
+def robot_entity(k: int, n: int, x: float, y: float, dead: bool, ns: int, size: float):
+    """Robot k as a labelled sphere at (x, y), grey once dead."""
+    from foxglove.messages import SceneEntity, SpherePrimitive, TextPrimitive, Vector3
+
+    return SceneEntity(timestamp=timestamp(ns), frame_id="world", id=f"robot/{k}",
+                       spheres=[SpherePrimitive(pose=pose(x, y, size / 2), size=Vector3(x=size, y=size, z=size),
+                                                color=colour(DEAD_GREY if dead else robot_colour(k, n)))],
+                       texts=[TextPrimitive(pose=pose(x, y, size * 1.5), billboard=True, font_size=12.0,
+                                            scale_invariant=True, color=colour((1, 1, 1)),
+                                            text=f"{k}" + (" (dead)" if dead else ""))])
+
+
 class _Kept:
     """A channel whose messages are kept, to be sent later in time order (serve)."""
 
@@ -135,9 +185,8 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
     """Every message of the export, logged on ``ctx``'s channels (or kept, with ``kept``)."""
     import foxglove
     from foxglove.channels import LogChannel, SceneUpdateChannel
-    from foxglove.messages import (Color, CubePrimitive, LinePrimitive, LinePrimitiveLineType, Log as FLog, LogLevel,
-                                   Point3, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive,
-                                   Timestamp, Vector3)
+    from foxglove.messages import CubePrimitive, LinePrimitive, LinePrimitiveLineType, Point3, SceneEntity, SceneUpdate, \
+        Vector3
 
     def chan(c):
         return c if kept is None else _Kept(c, kept)
@@ -187,15 +236,8 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
         except (Malformed, ValueError, TypeError, KeyError):
             counts["skipped"] = counts.get("skipped", 0) + 1
 
-    def ts(ns: int) -> Timestamp:
-        return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
-
     for ns, ev in events:
-        kind = str(ev.get("kind"))
-        extra = {k: v for k, v in ev.items() if k not in ("node", "kind", "tick")}
-        logs.log(FLog(timestamp=ts(ns), level=LogLevel.Warning if kind in WARN_EVENTS else LogLevel.Info,
-                      message=f"{kind} " + " ".join(f"{k}={v}" for k, v in extra.items()),
-                      name=f"robot {ev.get('node')}"), log_time=ns)
+        logs.log(event_log(ev, ns), log_time=ns)
         counts["log"] = counts.get("log", 0) + 1
 
     summary = summary_mod.build(sc, results, transport="export", wall_s=0.0, run_id="", dead=[])
@@ -215,34 +257,19 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
     n = sc.n
     colours = [robot_colour(k, n) for k in range(n)]
     last_round_of = {k: max(track[k]) if k in track else -1 for k in range(n)}
-    ident = Quaternion(x=0, y=0, z=0, w=1)
-
-    def pose(x: float, y: float, z: float = 0.0) -> Pose:
-        return Pose(position=Vector3(x=x, y=y, z=z), orientation=ident)
-
-    def colour(rgb, a: float = 1.0) -> Color:
-        return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
-
-    size = max(2.0, sc.radio.range_m / 8)
+    size = marker_size(sc)
     for row in summary["per_round"]:
         r = row["round"]
         ns = cfg.round_start_tick(r) * tick_ns
         now_us = cfg.round_start_tick(r) * cfg.slot_us
-        stamp = ts(ns)
+        stamp = timestamp(ns)
         ents = []
         where = {}
         for k in range(n):
             past = [e for e in track.get(k, {}) if e <= r]
             x, y = track[k][max(past)] if past else starts[k]
             where[k] = (x, y)
-            dead = last_round_of[k] < r
-            rgb = (0.55, 0.55, 0.55) if dead else colours[k]
-            ents.append(SceneEntity(timestamp=stamp, frame_id="world", id=f"robot/{k}",
-                                    spheres=[SpherePrimitive(pose=pose(x, y, size / 2), size=Vector3(x=size, y=size, z=size),
-                                                             color=colour(rgb))],
-                                    texts=[TextPrimitive(pose=pose(x, y, size * 1.5), billboard=True, font_size=12.0,
-                                                         scale_invariant=True, color=colour((1, 1, 1)),
-                                                         text=f"{k}" + (" (dead)" if dead else ""))]))
+            ents.append(robot_entity(k, n, x, y, last_round_of[k] < r, ns, size))
         for t, task in tasks.items():
             if task.arrival_us > now_us:
                 continue

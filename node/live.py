@@ -96,16 +96,12 @@ class LiveView:
 
     def on_event(self, ev: dict) -> None:
         """An event the launcher accepted (checked: node, kind and ints are of the run)."""
-        from foxglove.messages import Log, LogLevel, Timestamp
+        from analysis.foxglove import event_log
 
         with self._lock:
             ns = self._ns(ev)
             kind = str(ev.get("kind"))
-            extra = " ".join(f"{k}={v}" for k, v in ev.items() if k not in ("node", "kind", "tick"))
-            self.log_ch.log(Log(timestamp=Timestamp(sec=ns // 10 ** 9, nsec=ns % 10 ** 9),
-                                level=LogLevel.Warning if kind in ("neighbour_lost", "malformed", "sigkill")
-                                else LogLevel.Info, message=f"{kind} {extra}", name=f"robot {ev.get('node')}"),
-                            log_time=time.time_ns())
+            self.log_ch.log(event_log(ev, ns), log_time=time.time_ns())
             self.sent["log"] += 1
             r = ev.get("round")
             if kind == "round_start" and type(r) is int and r > self._scene_round:
@@ -122,22 +118,11 @@ class LiveView:
                 self.sent["metrics"] += 1
 
     def _scene(self, ns: int) -> None:
-        from foxglove.messages import (Color, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive,
-                                       TextPrimitive, Timestamp, Vector3)
+        from foxglove.messages import SceneUpdate
 
-        from analysis.foxglove import robot_colour
+        from analysis.foxglove import marker_size, robot_entity
 
-        stamp = Timestamp(sec=ns // 10 ** 9, nsec=ns % 10 ** 9)
-        q = Quaternion(x=0, y=0, z=0, w=1)
-        size = max(2.0, self.sc.radio.range_m / 8)
-        ents = []
-        for k, (x, y) in enumerate(self.sc.positions()):
-            rgb = (0.55, 0.55, 0.55) if k in self.dead else robot_colour(k, self.sc.n)
-            ents.append(SceneEntity(timestamp=stamp, frame_id="world", id=f"robot/{k}", spheres=[
-                SpherePrimitive(pose=Pose(position=Vector3(x=x, y=y, z=size / 2), orientation=q),
-                                size=Vector3(x=size, y=size, z=size), color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1))],
-                texts=[TextPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=size * 1.5), orientation=q), billboard=True,
-                                     font_size=12.0, scale_invariant=True, color=Color(r=1, g=1, b=1, a=1),
-                                     text=f"{k}" + (" (dead)" if k in self.dead else ""))]))
+        size = marker_size(self.sc)
+        ents = [robot_entity(k, self.sc.n, x, y, k in self.dead, ns, size) for k, (x, y) in enumerate(self.sc.positions())]
         self.scene_ch.log(SceneUpdate(entities=ents), log_time=time.time_ns())
         self.sent["scene"] += 1
