@@ -252,10 +252,11 @@ def of_scenario(sc: Scenario, time_limit_s: float = 10.0) -> Bound:
     return solve(list(sc.positions()), sc.task_list(), sc.allocation.speed_mps, time_limit_s)
 
 
-def route_makespan_s(sc: Scenario, queues: dict[str, list[int]]) -> float:
+def route_makespan_s(sc: Scenario, queues: dict[str, list[int]], tasks: list[Task] | None = None) -> float:
     """The makespan of a run's routes (each robot's queue in order) by the same rule as the
-    bound: from t = 0, free of the time the allocation itself took."""
-    by_id = {t.id: t for t in sc.task_list()}
+    bound: from t = 0, free of the time the allocation itself took (``tasks``: the scenario's
+    task list, if the caller has it)."""
+    by_id = {t.id: t for t in (tasks if tasks is not None else sc.task_list())}
     starts = sc.positions()
     return makespan_s([starts[int(k)] for k in queues], [[by_id[t] for t in q if t in by_id] for q in queues.values()],
                       sc.allocation.speed_mps)

@@ -15,6 +15,8 @@ from typing import Any
 from node.apps import APPS
 from node.scenario import Scenario
 
+from .bound import route_makespan_s
+
 
 V_SUPPLY = 3.0  # CC2420 on a Sky mote (DESIGN.md section 7)
 I_RX_MA = 18.8
@@ -201,12 +203,6 @@ def radio_totals(rounds: list[dict]) -> dict:
     return {"radio_on_s": on, "energy_mj": mj, "watch_radio_on_s": won, "watch_energy_mj": wmj}
 
 
-def _route_makespan_s(scenario: Scenario, queues: dict[str, list[int]]) -> float:
-    from .bound import route_makespan_s
-
-    return round(route_makespan_s(scenario, queues), 6)
-
-
 def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: list[dict]) -> dict:
     """makespan, convergence, conflicts and queues from the robots' own records (DESIGN.md 7)."""
     cfg = scenario.chaos
@@ -275,7 +271,7 @@ def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: lis
         "duplicated_work_s": round(sum(f - s0 for r in extra_runs for s0, f in r) / 1e6, 3),
         "makespan_s": finish_us / 1e6,
         # the same routes from t = 0, free of the allocation's own time (what analysis.bound optimises)
-        "route_makespan_s": _route_makespan_s(scenario, queues),
+        "route_makespan_s": round(route_makespan_s(scenario, queues, tasks), 6),
         "convergence_s": convergence_s,
         "rounds_with_allocation": sum(1 for x in rounds if x.get("tasks_allocated")),
         "conflicts": sum(1 for v in owners.values() if len(v) > 1),

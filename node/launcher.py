@@ -46,14 +46,13 @@ class Progress:
     started: int = 0  # robots whose process announced itself (zenoh) / all (inproc)
     offs: dict[int, int] = field(default_factory=dict)  # round -> robots done with it
     dead: set[int] = field(default_factory=set)
-    allocated: dict[int, int] = field(default_factory=dict)  # round -> tasks allocated (max over robots)
     known: int = 0  # tasks allocated in the view of the robot that knows most (each counted once)
     phase: str = "starting"
     live: object | None = None  # mrta run --foxglove: a node.live.LiveView fed every accepted event
 
     @property
     def tasks_allocated(self) -> int:
-        return min(self.tasks, self.known) if self.known else min(self.tasks, sum(self.allocated.values()))
+        return min(self.tasks, self.known)
 
     @property
     def fraction(self) -> float:
@@ -179,8 +178,6 @@ def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], n
         w[0] = min(w[0], now)
     elif ev.get("kind") == "off" and r is not None:
         prog.offs[r] = prog.offs.get(r, 0) + 1
-        if "allocated" in ev:
-            prog.allocated[r] = max(prog.allocated.get(r, 0), ev["allocated"])
         if type(ev.get("known")) is int:
             prog.known = max(prog.known, ev["known"])
         w = round_walls.setdefault(r, [now])
