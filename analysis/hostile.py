@@ -22,9 +22,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import msgpack
-
-from node.wire import HORIZON_END
+from node.wire import HORIZON_END, LISTEN, AirRecord, encode_air, encode_rx
 
 KINDS = ("event-garbage", "event-types", "event-other-key", "event-unknown-robot",
          "result-garbage", "result-types", "result-other-key", "result-forged",
@@ -32,8 +30,8 @@ KINDS = ("event-garbage", "event-types", "event-other-key", "event-unknown-robot
          "air-forged-frame", "air-finished-lie", "rx-forged", "ack-forged")
 
 
-def _record(node, tick, horizon, action=1, frame=None, x=0.0, y=0.0, power=0.0):
-    return msgpack.packb([1, node, tick, horizon, action, frame, x, y, power], use_bin_type=True)
+def _record(node, tick, horizon, action=LISTEN, frame=None, x=0.0, y=0.0, power=0.0):
+    return encode_air(AirRecord(node, tick, horizon, action, frame, x, y, power))
 
 
 class Attacker:
@@ -88,7 +86,7 @@ class Attacker:
             self.lies.add(data)
             return f"{p}/air/{k}", data
         if kind == "rx-forged":
-            return f"{p}/rx/{k}", msgpack.packb([1, k, [[tick + 1, 1, [(k + 1) % n]]]], use_bin_type=True)
+            return f"{p}/rx/{k}", encode_rx(k, [(tick + 1, 1, ((k + 1) % n,))])
         if kind == "ack-forged":
             return f"{p}/ack/{k}", b"ok"
         raise ValueError(kind)

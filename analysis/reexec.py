@@ -20,7 +20,9 @@ again (``mrta node --rejoin``) from the tick it joined at. What the transport to
 they name: a neighbour lost at tick ``a`` is fed up to ``a`` and then declared gone, one taken
 back at ``b`` is waited for from ``b`` on. Where the log lacks records a robot needs, the
 re-execution of that robot stops there: a divergence, unless the log itself ends early.
-The first divergence of each robot is reported with its tick.
+Reported with its tick, per robot: the first difference in its frames, in its receptions and in
+its events, each logged result that differs, and every record under its name that does not
+follow on from its others (see :func:`processes_of`).
 """
 
 from __future__ import annotations
