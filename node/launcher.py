@@ -50,6 +50,10 @@ class Progress:
     phase: str = "starting"
     live: object | None = None  # mrta run --foxglove: a node.live.LiveView fed every accepted event
 
+    def __post_init__(self) -> None:
+        if self.live is not None:
+            self.live.dead = self.dead  # (the view greys the robots the launcher knows dead)
+
     @property
     def tasks_allocated(self) -> int:
         return min(self.tasks, self.known)
@@ -255,8 +259,6 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     t0 = time.monotonic()
     prog = Progress(scenario.chaos.rounds, scenario.n, started=scenario.n, phase="running", tasks=_n_tasks(scenario),
                     live=opts.live)
-    if opts.live is not None:
-        opts.live.dead = prog.dead  # (the view greys the robots the launcher knows dead)
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"}) \
@@ -334,8 +336,6 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     if opts.users:  # the router checks logins against the same file
         conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(opts.users)))
     prog = Progress(scenario.chaos.rounds, scenario.n, tasks=_n_tasks(scenario), live=opts.live)
-    if opts.live is not None:
-        opts.live.dead = prog.dead  # (the view greys the robots the launcher knows dead)
     round_walls: dict[int, list[float]] = {}
     results: dict[int, dict] = {}
     rejects = Rejects()
