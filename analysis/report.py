@@ -1,19 +1,23 @@
 """``mrta report``: one self-contained HTML page about a run, from its log alone.
 
-- the topology: robots, their radio and interference ranges, and who heard whom (line width
-  grows with the number of frames decoded over the link);
-- a timeline per robot and round, like Cooja's timeline window: radio on (listening), TX, RX
-  (decoded), collisions;
-- for allocation runs, the task map with each robot's route;
-- the metrics table (recomputed from the log by the replay verifier) and the per-round table
-  with the membership (views) each round used;
-- faults: robots killed (and whether they rejoined), robots that died without a result, and
-  partition groups are marked on the topology, and every fault is listed with the rounds it took
-  to recover;
-- radios that follow the robots (``radio.mobility = "follow"``): every robot's track, the links
-  of the rounds at regular intervals (who heard whom where they were then), and per round the
-  links and connected components.
-Plots are inline SVG; the page needs no network access and no script.
+- **Rounds, one at a time** (interactive, Plotly with its JavaScript inlined): pick any round (slider,
+  arrows, buttons, a click on the overview chart or on a row of the rounds table, or ``#round=N`` in
+  the address) and see
+  - its topology: who decoded whom in that round (line width grows with the frames decoded over
+    the link), which robots completed (all flags set), which had no records (killed, dead), the
+    connected components when the fleet is split (partitions), each robot's view (membership);
+  - its timeline, like Cooja's timeline window: per robot and slot, radio off, listening, frame lost,
+    RX (decoded, with the senders on hover), collision, TX, and the slot where the robot completed;
+  zoom by dragging, pan, hover for details, double-click to reset;
+- for allocation runs, every robot's route through its queue (hover: task, start, finish; the legend
+  hides a robot or, on double-click, shows it alone; "highlight robot" fades all others);
+- the metrics table (recomputed from the log by the replay verifier) and the per-round table with
+  the membership (views) each round used;
+- faults: robots killed (and whether they rejoined), robots that died without a result, and every
+  fault with the rounds it took to recover;
+- radios that follow the robots (``radio.mobility = "follow"``): every robot's track and the links of
+  the rounds at regular intervals (static SVG), and per round the positions in the round view.
+The page needs no network access: the data and the scripts are in the file.
 """
 
 from __future__ import annotations
@@ -22,21 +26,26 @@ import html
 import io
 import json
 from collections import Counter, defaultdict
+from importlib import resources
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
 
 from node.radio import Rx  # noqa: E402
 from node.wire import TX, decode_air, decode_json, decode_rx  # noqa: E402
 
 from . import replay  # noqa: E402
+from .foxglove import robot_colour  # noqa: E402
 from .log import Log  # noqa: E402
 
-MAX_TIMELINE_ROUNDS = 4
+# timeline cell codes (the page's legend shows STATE_NAMES in STATE_COLOURS)
+OFF_C, LISTEN_C, LOST_C, RX_C, COLL_C, TX_C = range(6)
+STATE_NAMES = ["radio off", "listening (silence)", "frame lost (not decodable)", "RX (decoded)", "collision", "TX"]
+KIND_CODE = {Rx.SILENCE: LISTEN_C, Rx.RX: RX_C, Rx.COLLISION: COLL_C, Rx.LOST: LOST_C, Rx.BUSY: LOST_C}
+MAX_ROUND_SLOTS = 6000  # a round's timeline longer than this (netflood's long periods) is cut, and says so
 
 
 def _svg(fig) -> str:
@@ -63,106 +72,7 @@ def _robot_states(sc, results: dict[int, dict]) -> dict[int, str]:
     return out
 
 
-STATE_STYLE = {"dead": ("X", "tab:red", "died (no result)"), "killed": ("X", "darkred", "killed (scripted)"),
-               "rejoined": ("o", "tab:orange", "killed, then rejoined")}
-
-
-def _topology(sc, pos, heard: Counter, states: dict[int, str] | None = None) -> str:
-    states = states or {}
-    fig, ax = plt.subplots(figsize=(7, 6))
-    r, ri = sc.radio.range_m, sc.radio.interference_range_m
-    top = max(heard.values(), default=1)
-    for (rx, tx), n in heard.items():
-        if rx in pos and tx in pos:
-            (x0, y0), (x1, y1) = pos[tx], pos[rx]
-            ax.annotate("", (x1, y1), (x0, y0), arrowprops=dict(arrowstyle="-|>", color="tab:blue",
-                                                                 alpha=0.25 + 0.6 * n / top, lw=0.5 + 2.5 * n / top,
-                                                                 shrinkA=6, shrinkB=6))
-    for k, (x, y) in sorted(pos.items()):
-        if sc.radio.model == "udg":
-            ax.add_patch(Circle((x, y), r, fill=False, color="tab:green", alpha=0.15))
-            ax.add_patch(Circle((x, y), ri, fill=False, color="tab:red", alpha=0.08, ls="--"))
-        ax.plot(x, y, "o", color="black", ms=6)
-        ax.annotate(str(k), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    shown = set()
-    for k, state in sorted(states.items()):
-        if state and k in pos:
-            marker, colour, label = STATE_STYLE[state]
-            ax.plot(*pos[k], marker, color=colour, ms=13, mfc="none" if marker == "o" else colour, mew=2,
-                    label=None if state in shown else label, zorder=5)
-            shown.add(state)
-    cmap = plt.get_cmap("Set2")
-    for i, f in enumerate(f for f in sc.faults if f.kind == "partition"):
-        for g, members in enumerate(f.groups):
-            xs = [pos[k][0] for k in members if k in pos]
-            ys = [pos[k][1] for k in members if k in pos]
-            ax.scatter(xs, ys, s=260, color=cmap((2 * i + g) % 8), alpha=0.35, zorder=0,
-                       label=f"partition {i}: group {g} ({f.describe().split(' from ')[1]})")
-    if shown or any(f.kind == "partition" for f in sc.faults):
-        ax.legend(loc="upper right", fontsize=7)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(f"who heard whom ({sc.radio.model}: range {r:g} m, interference {ri:g} m)", fontsize=10)
-    ax.grid(alpha=0.2)
-    return _svg(fig)
-
-
-def _timeline(sc, rounds: list[int], tx_ticks, rx_by_node, n: int) -> str:
-    cfg = sc.chaos
-    fig, axes = plt.subplots(1, len(rounds), figsize=(4.2 * len(rounds), 0.28 * n + 1.4), squeeze=False, sharey=True)
-    colors = {"on": "#cccccc", "tx": "tab:blue", "rx": "tab:green", "coll": "tab:red"}
-    for ax, r in zip(axes[0], rounds):
-        start = cfg.round_start_tick(r)
-        end = start
-        for k in range(n):
-            spans = defaultdict(list)
-            for t, kind in rx_by_node.get(k, {}).get(r, []):
-                spans["on"].append((t - start, 1))
-                if kind == Rx.RX:
-                    spans["rx"].append((t - start + 0.2, 0.6))
-                elif kind == Rx.COLLISION:
-                    spans["coll"].append((t - start + 0.2, 0.6))
-                end = max(end, t + 1)
-            for t in tx_ticks.get(k, {}).get(r, []):
-                spans["tx"].append((t - start, 1))
-                end = max(end, t + 1)
-            for what in ("on", "tx", "rx", "coll"):
-                if spans[what]:
-                    h = 0.7 if what in ("on", "tx") else 0.35
-                    ax.broken_barh(spans[what], (k - h / 2, h), color=colors[what])
-        ax.set_xlim(0, max(end - start, 10))
-        ax.set_title(f"round {r}", fontsize=9)
-        ax.set_xlabel(f"slot (ticks of {cfg.slot_us} us)")
-    axes[0][0].set_ylabel("robot")
-    axes[0][0].set_yticks(range(n))
-    axes[0][0].invert_yaxis()
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colors.values()]
-    fig.legend(handles, ["radio on (listening)", "TX", "RX (decoded)", "collision"], loc="lower center",
-               ncol=4, bbox_to_anchor=(0.5, -0.02), fontsize=8)
-    return _svg(fig)
-
-
-def _routes(sc, pos, results) -> str:
-    tasks = {t.id: t for t in sc.task_list()}
-    fig, ax = plt.subplots(figsize=(7, 6.5))
-    ax.scatter([t.x_m for t in tasks.values()], [t.y_m for t in tasks.values()], s=10, color="grey", zorder=1,
-               label="task")
-    cmap = plt.get_cmap("tab20")
-    for k in sorted(results):
-        q = [t for t, _s, _f in results[k].get("queue", [])]
-        if not q or k not in pos:
-            continue
-        xs = [pos[k][0]] + [tasks[t].x_m for t in q]
-        ys = [pos[k][1]] + [tasks[t].y_m for t in q]
-        ax.plot(xs, ys, "-", lw=1, color=cmap(k % 20), alpha=0.8)
-    ax.plot([p[0] for p in pos.values()], [p[1] for p in pos.values()], "k^", ms=5, label="robot start")
-    ax.set_aspect("equal")
-    ax.set_title("allocation: each robot's route through its queue", fontsize=10)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.legend(loc="upper right", fontsize=8)
-    return _svg(fig)
+STATE_LABEL = {"dead": "died (no result)", "killed": "killed (scripted)", "rejoined": "killed, then rejoined"}
 
 
 def _motion(sc, tracks: dict[int, dict[int, tuple[float, float]]], links: dict[int, Counter],
@@ -225,42 +135,191 @@ def _table(rows: list[tuple[str, str]]) -> str:
     return "<table>" + "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows) + "</table>"
 
 
+def _hex(rgb) -> str:
+    return "#" + "".join(f"{round(255 * c):02x}" for c in rgb)
+
+
+class _Scan:
+    """One pass over the log: what the page draws, grouped by robot and round."""
+
+    def __init__(self, log: Log, sc) -> None:
+        round_of = sc.chaos.round_of
+        self.pos: dict[int, tuple[float, float]] = {}
+        self.tx: dict[int, dict[int, list[int]]] = defaultdict(lambda: defaultdict(list))
+        self.rx: dict[int, dict[int, list]] = defaultdict(lambda: defaultdict(list))  # node -> round -> (t, kind, senders)
+        self.results: dict[int, dict] = {}
+        self.tracks: dict[int, dict[int, tuple[float, float]]] = defaultdict(dict)  # robot -> round -> position
+        self.links: dict[int, Counter] = defaultdict(Counter)  # round -> (a, b) -> frames decoded either way
+        # robot -> rounds in which it acted (a record's tick is an action; its horizon only a promise of
+        # silence, so a killed robot, which acts no more, is absent until it rejoins)
+        self.present: dict[int, set[int]] = defaultdict(set)
+        for m in log.messages:
+            try:
+                if m.topic == "air":
+                    rec = decode_air(m.data)
+                    self.pos.setdefault(rec.node, (rec.x_m, rec.y_m))
+                    self.tracks[rec.node].setdefault(round_of(rec.tick), (rec.x_m, rec.y_m))
+                    self.present[round_of(rec.tick)].add(rec.node)
+                    if rec.action == TX:
+                        self.tx[rec.node][round_of(rec.tick)].append(rec.tick)
+                elif m.topic == "rx":
+                    node, entries = decode_rx(m.data)
+                    for t, kind, senders in entries:
+                        self.rx[node][round_of(t)].append((t, kind, senders))
+                        if kind == Rx.RX:
+                            for s in senders:
+                                self.links[round_of(t)][(min(node, s), max(node, s))] += 1
+                elif m.topic == "result":
+                    r = decode_json(m.data)
+                    self.results[int(r["node"])] = r
+            except Exception:  # a damaged record is the verifier's business; the page shows the rest
+                continue
+
+
+def _fault_windows(sc) -> list[tuple[str, int, int | None, int | None]]:
+    """(description, first round, round it ended or None, robot or None) of every kill and partition:
+    a kill lasts until the robot's next restart."""
+    round_of = sc.chaos.round_of
+    plan = list(zip(sc.faults, sc.fault_plan().ticks))
+    out = []
+    for f, (t0, t1) in plan:
+        if f.kind == "kill":
+            back = [t for g, (t, _) in plan if g.kind == "restart" and g.robot == f.robot and t >= t0]
+            out.append((f.describe(), round_of(t0), round_of(min(back)) if back else None, f.robot))
+        elif f.kind == "partition":
+            out.append((f.describe(), round_of(t0), round_of(t1) if t1 is not None else None, None))
+    return out
+
+
+def _round_data(sc, s: dict, scan: _Scan, mobile: bool) -> tuple[list[dict], list[str]]:
+    n = sc.n
+    windows = _fault_windows(sc)
+    notes = []
+    rounds = []
+    for x in s["per_round"]:
+        r, start = x["round"], x["start_tick"]
+        last = start
+        for k in range(n):
+            last = max([last] + [t for t, _kind, _s in scan.rx.get(k, {}).get(r, [])] + scan.tx.get(k, {}).get(r, []))
+        length = max(last - start + 1, 10)
+        if length > MAX_ROUND_SLOTS:
+            notes.append(f"round {r}: timeline cut at slot {MAX_ROUND_SLOTS} of {length}")
+            length = MAX_ROUND_SLOTS
+        states, senders = [], []
+        for k in range(n):
+            row = bytearray(b"0" * length)
+            heard = []
+            for t, kind, snd in scan.rx.get(k, {}).get(r, []):
+                if 0 <= t - start < length:
+                    row[t - start] = ord("0") + KIND_CODE.get(kind, LOST_C)
+                    if kind == Rx.RX:
+                        heard.append([t - start, list(snd)])
+            for t in scan.tx.get(k, {}).get(r, []):
+                if 0 <= t - start < length:
+                    row[t - start] = ord("0") + TX_C
+            states.append(row.decode())
+            senders.append(heard)
+        views = x.get("views") or []
+        view_of = {}
+        for i, v in enumerate(views):
+            for k in v["robots"]:
+                view_of[k] = i
+        absent = {}
+        for k in range(n):
+            if k not in scan.present.get(r, set()):
+                why = [d for d, r0, r1, rob in windows if rob == k and r0 <= r and (r1 is None or r < r1)]
+                absent[k] = f"killed ({why[0]})" if why else "no records (crashed, or not started)"
+        pos = None
+        if mobile:
+            pos = {}
+            for k, t in scan.tracks.items():
+                if t:
+                    here = t[max((e for e in t if e <= r), default=min(t))]
+                    pos[k] = [round(here[0], 2), round(here[1], 2)]
+        rounds.append({
+            "round": r, "start_tick": start, "t_s": round(start * sc.chaos.slot_us / 1e6, 3), "len": length,
+            "states": states, "rx": senders,
+            "complete": {int(k): v for k, v in x["completion_slots"].items()},
+            "nodes_complete": x["nodes_complete"], "robots_in_round": len(x["completion_slots"]),
+            "last_completion_slot": x["last_completion_slot"], "ticks_active": x["ticks_active"],
+            "radio_on_s": {int(k): v for k, v in x["radio_on_s"].items()},
+            "radio_on_total": round(sum(x["radio_on_s"].values()), 4),
+            "frames": x["frames_sent"], "collisions": x["collisions"], "captures": x["captures"],
+            "tasks_allocated": x.get("tasks_allocated"), "agree": x["agree"], "watch": bool(x.get("watch")),
+            "views": views, "view_of": view_of, "views_text": html.unescape(_views_cell(x, n)),
+            "components": x["components"],
+            "links": [[a, b, c] for (a, b), c in sorted(scan.links.get(r, Counter()).items())],
+            "absent": absent, "pos": pos,
+            "faults": [d for d, r0, r1, _rob in windows if r0 <= r and (r1 is None or r < r1)],
+            "events": [f"{f['kind']}: {f['fault']}" for f in s.get("faults", []) if f["round"] == r],
+        })
+    return rounds, notes
+
+
+def _route_data(sc, scan: _Scan, states: dict[int, str]) -> dict:
+    tasks = sc.task_list()
+    robots = []
+    done_by = defaultdict(list)
+    for k in sorted(scan.results):
+        q = scan.results[k].get("queue", [])
+        for t, _s, _f in q:
+            done_by[t].append(k)
+        robots.append({"robot": k, "queue": [[t, round(st / 1e6, 2), round(f / 1e6, 2)] for t, st, f in q],
+                       "state": STATE_LABEL.get(states.get(k, ""), "")})
+    return {"tasks": [{"id": t.id, "x": t.x_m, "y": t.y_m, "release_s": round(getattr(t, "release_s", 0.0), 2),
+                       "by": done_by.get(t.id, [])} for t in tasks],
+            "robots": robots}
+
+
+def _data(sc, s: dict, scan: _Scan) -> dict:
+    mobile = sc.radio.mobility == "follow"
+    states = _robot_states(sc, scan.results)
+    rounds, notes = _round_data(sc, s, scan, mobile)
+    pts = list(scan.pos.values()) + [tuple(p) for x in rounds for p in (x["pos"] or {}).values()]
+    xs, ys = [p[0] for p in pts] or [0.0], [p[1] for p in pts] or [0.0]
+    pad = max(5.0, 0.08 * max(max(xs) - min(xs), max(ys) - min(ys)))
+    out = {
+        "name": sc.name, "n": sc.n, "protocol": sc.protocol, "slot_us": sc.chaos.slot_us, "mobile": mobile,
+        "radio": {"model": sc.radio.model, "range_m": sc.radio.range_m,
+                  "interference_range_m": sc.radio.interference_range_m},
+        "pos": {k: [round(x, 2), round(y, 2)] for k, (x, y) in scan.pos.items()},
+        "bounds": [min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad],
+        "colours": [_hex(robot_colour(k, sc.n)) for k in range(sc.n)],
+        "state_names": STATE_NAMES, "robot_states": {k: STATE_LABEL[v] for k, v in states.items() if v},
+        "rounds": rounds, "notes": notes,
+    }
+    if "makespan_s" in s:
+        out["routes"] = _route_data(sc, scan, states)
+    return out
+
+
+def _json_script(id_: str, obj) -> str:
+    """A JSON island: ``</`` is escaped so no string in the data can close the script element."""
+    text = json.dumps(obj, separators=(",", ":")).replace("</", "<\\/")
+    return f"<script type='application/json' id='{id_}'>{text}</script>"
+
+
+CSS = """body{font-family:sans-serif;max-width:1500px;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}
+th{background:#f3f3f3;text-align:left}section{margin-bottom:2.5em}svg{max-width:100%;height:auto}
+.controls{display:flex;gap:.6em;align-items:center;flex-wrap:wrap;position:sticky;top:0;background:#fff;
+padding:.5em 0;z-index:10;border-bottom:1px solid #ddd}.controls input[type=range]{flex:1;min-width:200px}
+.controls button{font-size:1.1em;padding:.1em .7em}#round-label{font-weight:bold;min-width:7em}
+#round-info{margin:.6em 0;line-height:1.5}#round-info .warn{color:#b00}
+.pair{display:grid;grid-template-columns:minmax(0,2fr) minmax(0,3fr);gap:1em}
+@media (max-width:1100px){.pair{grid-template-columns:1fr}}
+#rounds-table tr[data-round]{cursor:pointer}#rounds-table tr.current td{background:#fff3c4}
+.hint{color:#666;font-size:.9em}"""
+
+
 def build(path: str | Path) -> str:
+    from plotly.offline import get_plotlyjs
+
     log = Log.read(path)
     v = replay.verify(path, log=log)
     sc = replay.scenario_of(log)
-    round_of = sc.chaos.round_of
-    pos: dict[int, tuple[float, float]] = {}
-    tx_ticks: dict[int, dict[int, list[int]]] = defaultdict(lambda: defaultdict(list))
-    rx_by_node: dict[int, dict[int, list]] = defaultdict(lambda: defaultdict(list))
-    heard: Counter = Counter()
-    results: dict[int, dict] = {}
-    tracks: dict[int, dict[int, tuple[float, float]]] = defaultdict(dict)  # robot -> round -> position
-    links: dict[int, Counter] = defaultdict(Counter)  # round -> (a, b) -> frames decoded either way
-    for m in log.messages:
-        try:
-            if m.topic == "air":
-                rec = decode_air(m.data)
-                pos.setdefault(rec.node, (rec.x_m, rec.y_m))
-                tracks[rec.node].setdefault(round_of(rec.tick), (rec.x_m, rec.y_m))
-                if rec.action == TX:
-                    tx_ticks[rec.node][round_of(rec.tick)].append(rec.tick)
-            elif m.topic == "rx":
-                node, entries = decode_rx(m.data)
-                for t, kind, senders in entries:
-                    rx_by_node[node][round_of(t)].append((t, kind))
-                    if kind == Rx.RX:
-                        for s in senders:
-                            heard[(node, s)] += 1
-                            links[round_of(t)][(min(node, s), max(node, s))] += 1
-            elif m.topic == "result":
-                r = decode_json(m.data)
-                results[int(r["node"])] = r
-        except Exception:  # a damaged record is the verifier's business; the page shows the rest
-            continue
+    scan = _Scan(log, sc)
     s = v.recomputed
-    active = sorted({r for d in tx_ticks.values() for r in d})
-    rounds = active[:MAX_TIMELINE_ROUNDS]
     meta = log.metadata.get("run", {})
     metrics = [("scenario", f"{sc.name} ({meta.get('scenario_source', '')})"), ("robots", str(sc.n)),
                ("seed", str(sc.seed)), ("transport", meta.get("transport", "?")),
@@ -282,30 +341,38 @@ def build(path: str | Path) -> str:
                         ("makespan s", f"{s['makespan_s']:.1f}"),
                         ("convergence s", f"{s['convergence_s']:.2f}" if s["convergence_s"] is not None else "-"),
                         ("conflicts / unallocated", f"{s['conflicts']} / {s['unallocated']}")]
+    data = _data(sc, s, scan)
     per_round = "".join(
-        f"<tr><td>{x['round']}</td><td>{x['nodes_complete']}/{len(x['completion_slots'])}</td>"
+        f"<tr data-round='{x['round']}'><td>{x['round']}</td><td>{x['nodes_complete']}/{len(x['completion_slots'])}</td>"
         f"<td>{x['last_completion_slot'] if x['last_completion_slot'] is not None else '-'}</td>"
         f"<td>{x['ticks_active']}</td><td>{sum(x['radio_on_s'].values()):.3f}</td><td>{x['frames_sent']}</td>"
         f"<td>{x['collisions']}</td><td>{x['captures']}</td><td>{x.get('tasks_allocated', '')}</td>"
         f"<td>{'yes' if x['agree'] else 'no'}</td><td>{len(x['links'])}</td><td>{len(x['components'])}</td>"
         f"<td>{_views_cell(x, sc.n)}</td></tr>" for x in s["per_round"])
+    robot_options = "".join(f"<option value='{k}'>robot {k}</option>" for k in range(sc.n))
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
-        f"<title>mrta report: {html.escape(sc.name)}</title>",
-        "<style>body{font-family:sans-serif;max-width:1400px;margin:2em auto;color:#222}"
-        "table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}"
-        "th{background:#f3f3f3;text-align:left}section{margin-bottom:2.5em}svg{max-width:100%;height:auto}</style>",
-        "</head><body>",
+        f"<title>mrta report: {html.escape(sc.name)}</title>", f"<style>{CSS}</style>", "</head><body>",
         f"<h1>Run report: {html.escape(sc.name)}</h1>",
         f"<p>{html.escape(str(log.path))}: {v.records} messages.</p>",
         "<section><h2>Metrics</h2>", _table(metrics), "</section>",
-        "<section><h2>Topology" + (" (start positions; the radios moved: see Motion)" if mobile else "") + "</h2>",
-        _topology(sc, pos, heard, _robot_states(sc, results)), "</section>",
+        "<section id='explorer'><h2>Rounds, one at a time</h2>",
+        "<div class='controls'><button id='prev' title='previous round (left arrow)'>&#9664;</button>"
+        "<input type='range' id='round-slider' min='0' value='0' step='1' aria-label='round'>"
+        "<button id='next' title='next round (right arrow)'>&#9654;</button><span id='round-label'></span>"
+        f"<label>highlight <select id='robot-pick'><option value=''>no robot</option>{robot_options}</select></label>"
+        "</div>",
+        "<div id='round-info'></div>",
+        "<p class='hint'>Click a round in the chart below or in the rounds table, or use the slider or the arrow "
+        "keys. In the plots: drag to zoom, double-click to reset, hover for details.</p>",
+        "<div id='overview'></div>",
+        "<div class='pair'><div id='topology'></div><div id='timeline'></div></div>",
+        "</section>",
     ]
     if mobile:
-        parts += ["<section><h2>Motion</h2>", _motion(sc, tracks, links, s["per_round"]), "</section>"]
+        parts += ["<section><h2>Motion</h2>", _motion(sc, scan.tracks, scan.links, s["per_round"]), "</section>"]
     if s.get("faults") or s.get("dead"):
-        states = _robot_states(sc, results)
+        states = _robot_states(sc, scan.results)
         rows = "".join(
             f"<tr><td>{html.escape(f['fault'])}</td><td>{html.escape(f['kind'])}</td><td>{f['round']}</td>"
             f"<td>{f['recovered_round'] if f['recovered_round'] is not None else '-'}</td>"
@@ -320,17 +387,16 @@ def build(path: str | Path) -> str:
                                  ("tasks lost", str(s["tasks_lost"])),
                                  ("tasks done twice", f"{s['duplicated_tasks']} ({s['duplicated_work_s']:.0f} s of work)")]))
         parts.append("</section>")
-    if rounds:
-        parts += [f"<section><h2>Timeline (rounds {', '.join(map(str, rounds))})</h2>",
-                  _timeline(sc, rounds, tx_ticks, rx_by_node, sc.n), "</section>"]
     if "makespan_s" in s:
-        parts += ["<section><h2>Allocation</h2>", _routes(sc, pos, results), "</section>"]
-    parts += ["<section><h2>Rounds</h2><table><tr><th>round</th><th>complete</th><th>last completion slot</th>"
-              "<th>active ticks</th><th>radio-on s</th><th>frames</th><th>collisions</th><th>captures</th>"
-              "<th>tasks allocated</th><th>agree</th><th>links</th><th>components</th>"
+        parts += ["<section><h2>Allocation</h2><div id='routes'></div></section>"]
+    parts += ["<section><h2>Rounds</h2><table id='rounds-table'><tr><th>round</th><th>complete</th>"
+              "<th>last completion slot</th><th>active ticks</th><th>radio-on s</th><th>frames</th><th>collisions</th>"
+              "<th>captures</th><th>tasks allocated</th><th>agree</th><th>links</th><th>components</th>"
               "<th>membership (views: members, completed)</th></tr>",
               per_round, "</table></section>",
-              f"<script type='application/json' id='summary'>{html.escape(json.dumps(s))}</script>",
+              _json_script("summary", s), _json_script("report-data", data),
+              f"<script>{get_plotlyjs()}</script>",
+              f"<script>{resources.files(__package__).joinpath('report.js').read_text()}</script>",
               "</body></html>"]
     return "\n".join(parts)
 

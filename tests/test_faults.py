@@ -3,7 +3,9 @@ allocation that survives them (inproc; the zenoh equivalents are in test_zenoh.p
 
 from __future__ import annotations
 
+import json
 import random
+import re
 from pathlib import Path
 
 import pytest
@@ -275,8 +277,12 @@ def test_line_kill_restart_partition_heal(tmp_path):
 
     page = report.build(tmp_path / "run.mcap")
     assert "<h2>Faults</h2>" in page and "3: rejoined" in page
-    assert "partition 0: group 1" in page and "killed, then rejoined" in page
     assert "[0, 1, 2] (3/3 complete)" in page and "[watch]" in page
+    data = json.loads(re.search(r"<script type='application/json' id='report-data'>(.*?)</script>", page).group(1))
+    assert data["robot_states"]["3"] == "killed, then rejoined"
+    split = [R for R in data["rounds"] if len(R["components"]) > 1]
+    assert split and all(R["faults"] for R in split)  # the line split only while robot 3 was dead or cut
+    assert any(f.startswith("partition") for R in split for f in R["faults"])
 
 
 def test_a_robot_dead_from_the_start_holds_nobody():
