@@ -12,6 +12,23 @@ import typer
 from .errors import BusError
 from .scenario import Scenario, ScenarioError, load
 
+def _flags_show_no_type() -> None:
+    """typer 0.2x prints a type beside every option, ``<bool>`` beside flags (``--force``, ``-h``)
+    too, which take no value: show none there (the value options keep theirs)."""
+    from typer.core import TyperOption
+
+    shown = getattr(TyperOption, "display_type_rich", None)
+    if shown is None or getattr(shown, "_mrta", False):
+        return
+
+    def display_type_rich(self, ctx):
+        return None if self.is_flag else shown(self, ctx)
+
+    display_type_rich._mrta = True
+    TyperOption.display_type_rich = display_type_rich
+
+
+_flags_show_no_type()
 app = typer.Typer(add_completion=False, no_args_is_help=True, context_settings={"help_option_names": ["-h", "--help"]},
                   help="Consensus-based multi-robot task allocation over an emulated synchronous-transmission radio.")
 
@@ -256,7 +273,8 @@ def _process_command(name: str) -> None:
         elif o.kind is bool:
             default = typer.Option(False, o.flag, help=o.help)
         else:
-            default = typer.Option(... if o.required else (None if o.kind is list else o.default), o.flag,
+            default = typer.Option(... if o.required else (None if o.kind is list else o.default),
+                                   *filter(None, (o.flag, o.short)),
                                    help=o.help + env + (f" One of: {', '.join(o.choices)}." if o.choices else ""),
                                    show_default=o.default is not None and o.kind is not list)
         params.append(inspect.Parameter(o.dest, inspect.Parameter.KEYWORD_ONLY, default=default))
@@ -447,7 +465,7 @@ def sweep(
     patterns: str = typer.Option("static,spiking,continuous", "--patterns", help="Comma-separated patterns."),
     tasks: str = typer.Option("10..140:10", "--tasks", help="Task counts: N, N,M,... or LO..HI[:STEP]."),
     seeds: str = typer.Option("1..15", "--seeds", help="Seeds: N, N,M,... or LO..HI."),
-    robots: int = typer.Option(25, "--robots"),
+    robots: int = typer.Option(25, "--robots", help="Robots in every cell."),
     jobs: Optional[int] = typer.Option(None, "--jobs", help="Worker processes (default: all cores)."),
     protocols: str = typer.Option("chaos", "--protocols", help="chaos and/or netflood (asyn-DBTA), comma-separated."),
     mobility: str = typer.Option("fixed", "--mobility", help="fixed and/or follow (radios move with the robots), "
@@ -555,11 +573,11 @@ def export_foxglove(
 
 @app.command()
 def bench(
-    scenario: Path = typer.Argument(DEMO),
-    robots: Optional[int] = typer.Option(None, "--robots"),
+    scenario: Path = typer.Argument(DEMO, help="Scenario TOML file to measure."),
+    robots: Optional[int] = typer.Option(None, "--robots", help="Override robots.count."),
     repeat: int = typer.Option(3, "--repeat", help="Runs per transport."),
-    out: Path = typer.Option(Path("out/bench"), "--out"),
-    transport: list[str] = typer.Option(["zenoh", "inproc"], "--transport"),
+    out: Path = typer.Option(Path("out/bench"), "--out", help="Folder for the measured runs' logs."),
+    transport: list[str] = typer.Option(["zenoh", "inproc"], "--transport", help="Transport to measure (repeatable)."),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON too."),
     replay_log: Optional[Path] = typer.Option(None, "--replay", help="Instead: replay verification speed on this log."),
     realtime: bool = typer.Option(False, "--realtime", help="Instead: how closely --realtime robots keep wall time."),

@@ -146,6 +146,14 @@ def test_every_command_has_help_with_h_and_the_app_a_version():
     for name in names:
         res = CliRunner().invoke(app, [name, "-h"])
         assert res.exit_code == 0 and "usage" in res.output.lower(), (name, res.output[-300:])
+        assert "<bool>" not in res.output, (name, res.output)  # flags take no value: no type shown
+    # every option and argument of every command says what it is for
+    import typer.main
+
+    group = typer.main.get_command(app)
+    for name, cmd in group.commands.items():
+        for p in cmd.params:
+            assert (getattr(p, "help", None) or "").strip(), (name, p.name)
 
 
 def test_usage_errors_of_any_command_are_one_line():
