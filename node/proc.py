@@ -32,6 +32,7 @@ class Opt(NamedTuple):
     env: str | None = None  # where the default comes from, if set
     choices: tuple[str, ...] | None = None
     required: bool = False
+    short: str | None = None  # a one-letter alias, e.g. "-c"
 
 
 COMMON = (
@@ -67,7 +68,8 @@ OPTIONS = {
     "record": (*COMMON, Opt("--out", "out", str, None, "MCAP file to write.", required=True),
                Opt("--realtime", "realtime", bool, False, "The run's robots are --realtime (said in the log's "
                    "metadata: replay cannot re-execute robots that drove real robots).")),
-    "router": (Opt("--config", "config", str, None, "Zenoh JSON5 config (see broker-configs/)."),
+    "router": (Opt("--config", "config", str, None, "Zenoh JSON5 config (see broker-configs/; -c as for zenohd, "
+                   "so a compose file's router command serves both).", short="-c"),
                Opt("--listen", "listen", list, [], "Listen endpoint (repeatable).")),
 }
 HELP = {"node": "One robot process on a Zenoh bus (what the launcher starts; what a robocar runs).",
@@ -93,7 +95,7 @@ def parser() -> argparse.ArgumentParser:
                 p.add_argument(o.flag, dest=o.dest, action="append", default=o.default, metavar="ENDPOINT",
                                help=o.help)
             else:
-                p.add_argument(o.flag, dest=o.dest, type=o.kind, default=_env(o.env, o.default), choices=o.choices,
+                p.add_argument(*filter(None, (o.short, o.flag)), dest=o.dest, type=o.kind, default=_env(o.env, o.default), choices=o.choices,
                                required=o.required, help=o.help)
     return top
 
