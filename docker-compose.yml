@@ -2,7 +2,7 @@
 # Do not edit by hand: regenerate for another robot count. The MCAP log lands in ./out.
 services:
   router:
-    image: "eclipse/zenoh:latest"
+    image: "eclipse/zenoh:1.10.2"
     command:
       - "-c"
       - "/configs/docker.json5"

@@ -387,20 +387,23 @@ def compose(
     run_id: str = typer.Option("demo", "--run", help="Run id shared by the services."),
     out: Path = typer.Option(Path("-"), "--out", "-o", help="File to write (default '-': stdout)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing file."),
+    router_override: bool = typer.Option(False, "--router-override",
+                                         help="Instead: the override that runs the router from the project's image "
+                                              "(docker-compose.router-image.yml)."),
 ) -> None:
     """Print (or write with -o) the docker-compose file for a robot count (the committed one is for the default)."""
-    from .deploy import compose_text
+    from .deploy import compose_text, override_text
 
     if robots < 1:
         _fail(f"--robots: expected a positive integer, got {robots}")
-    text = compose_text(robots, scenario, run_id)
+    text = override_text() if router_override else compose_text(robots, scenario, run_id)
     if str(out) == "-":
         typer.echo(text, nl=False)
     else:
         if out.exists() and not force and out.read_text(errors="replace") != text:
             _fail(f"-o {out}: the file exists and differs; give --force to replace it")
         out.write_text(text)
-        typer.echo(f"wrote {out} ({robots} robots)")
+        typer.echo(f"wrote {out}" + ("" if router_override else f" ({robots} robots)"))
 
 
 @app.command()

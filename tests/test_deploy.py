@@ -18,6 +18,20 @@ def test_committed_compose_file_is_the_generators_output():
     assert (REPO / "docker-compose.yml").read_text() == deploy.compose_text(25)
 
 
+def test_committed_router_override_is_the_generators_output():
+    assert (REPO / deploy.OVERRIDE_FILE).read_text() == deploy.override_text()
+
+
+def test_router_image_robots_and_pyproject_speak_one_zenoh_release():
+    import tomllib
+    from importlib.metadata import version
+
+    assert deploy.ROUTER_IMAGE == f"eclipse/zenoh:{deploy.ZENOH_VERSION}"
+    assert version("eclipse-zenoh") == deploy.ZENOH_VERSION
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert f"eclipse-zenoh=={deploy.ZENOH_VERSION}" in [d.replace(" ", "") for d in deps]
+
+
 def test_compose_declares_router_recorder_and_one_service_per_robot():
     c = deploy.compose(25)["services"]
     assert set(c) == {"router", "recorder"} | {f"robot-{k}" for k in range(25)}

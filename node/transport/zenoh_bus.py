@@ -32,6 +32,7 @@ import gc
 import json
 import logging
 import os
+import platform
 import queue
 import signal
 import threading
@@ -322,6 +323,15 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     return token, latest, subs
 
 
+def _zenoh_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("eclipse-zenoh")
+    except PackageNotFoundError:
+        return "?"
+
+
 def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
               start_timeout_s: float = 120.0, stall_timeout_s: float = 120.0,
               realtime: bool = False, arrive_m: float = 1.0, rejoin: bool = False) -> int:
@@ -489,8 +499,9 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 log.error("robot %d: %s", node, e)
                 token.undeclare()
                 return 3
-        log.info("robot %d: %s run %s: %d neighbours, %d rounds", node, "rejoined" if rejoin else "started",
-                 run_id, len(robot.neighbours), scenario.chaos.rounds)
+        log.info("robot %d: %s run %s: %d neighbours, %d rounds (%s, Python %s, zenoh %s)", node,
+                 "rejoined" if rejoin else "started", run_id, len(robot.neighbours), scenario.chaos.rounds,
+                 platform.machine(), platform.python_version(), _zenoh_version())
         code = 0
         if pacer is not None:
             # a rejoining robot's clock: its neighbours' latest tick is now
