@@ -49,7 +49,7 @@ if ! podman image exists localhost/mrta-base:$SUITE; then
       > "$CACHE/debootstrap-amd64.log" 2>&1 || note "debootstrap (amd64) failed: see $CACHE/debootstrap-amd64.log"
   fi
   if [ -x "$root/usr/bin/python3" ]; then
-    tar -C "$root" -c . | podman import - localhost/mrta-base:$SUITE >/dev/null || note "podman import failed"
+    tar -C "$root" -c . | podman import -q - localhost/mrta-base:$SUITE >/dev/null || note "podman import failed"
   fi
 fi
 
