@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -300,12 +300,25 @@ def _n_tasks(scenario: Scenario) -> int:
 
 
 def _child_args(scenario_path: Path, scenario: Scenario) -> list[str]:
-    """The overrides that turned the file into ``scenario``, for every child process."""
-    args = [str(scenario_path), "--robots", str(scenario.n), "--seed", str(scenario.seed),
-            "--protocol", scenario.protocol, "--mobility", scenario.radio.mobility]
+    """The overrides that turned the file into ``scenario``, for every child process. Checked: a
+    scenario changed in a way no override says (a child would run another one) is refused."""
+    from .scenario import load
+
+    over = {"robots": scenario.n, "seed": scenario.seed, "protocol": scenario.protocol,
+            "mobility": scenario.radio.mobility}
     if scenario.allocation.strategy != "none":
-        args += ["--strategy", scenario.allocation.strategy, "--tasks", str(scenario.tasks.count),
-                 "--pattern", scenario.tasks.pattern]
+        over.update(strategy=scenario.allocation.strategy, tasks=scenario.tasks.count, pattern=scenario.tasks.pattern)
+    base = load(scenario_path)
+    if base.radio.range_m != scenario.radio.range_m:
+        over["range_m"] = scenario.radio.range_m
+    if base.membership.watch_every_rounds != scenario.membership.watch_every_rounds:
+        over["watch_every_rounds"] = scenario.membership.watch_every_rounds
+    if replace(base.with_overrides(**over), source=scenario.source, text=scenario.text) != scenario:
+        raise ValueError(f"{scenario_path}: the scenario to run differs from this file in more than the "
+                         f"overrides robot processes take ({', '.join(over)}); write it to a file of its own")
+    args = [str(scenario_path)]
+    for k, v in over.items():
+        args += [f"--{k.replace('_', '-')}", str(v)]
     return args
 
 

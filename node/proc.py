@@ -49,6 +49,9 @@ COMMON = (
     Opt("--pattern", "pattern", str, None, "Override tasks.pattern."),
     Opt("--mobility", "mobility", str, None, "Override radio.mobility (fixed or follow)."),
     Opt("--protocol", "protocol", str, None, "Override scenario.protocol (chaos, netflood)."),
+    Opt("--range-m", "range_m", float, None, "Override radio.range_m (the interference range scales with it)."),
+    Opt("--watch-every-rounds", "watch_every_rounds", int, None,
+        "Override membership.watch_every_rounds (0: no watch rounds once allocation is over)."),
     Opt("--config", "config", str, None, "Zenoh JSON5 config file (see broker-configs/; a secured run's "
         "<user>.json5 carries the login and CA)."),
     Opt("--mode", "mode", str, "client", "Zenoh session mode.", choices=("client", "peer")),
@@ -147,7 +150,8 @@ def _run(args) -> int:
     try:
         sc = load(args.scenario).with_overrides(robots=args.robots, seed=args.seed, strategy=args.strategy,
                                                 tasks=args.tasks, pattern=args.pattern, protocol=args.protocol,
-                                                mobility=args.mobility)
+                                                mobility=args.mobility, range_m=args.range_m,
+                                                watch_every_rounds=args.watch_every_rounds)
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -185,10 +185,17 @@ class Scenario:
     def with_overrides(self, robots: int | None = None, seed: int | None = None, strategy: str | None = None,
                        tasks: int | None = None, pattern: str | None = None,
                        protocol: str | None = None, mobility: str | None = None,
-                       range_m: float | None = None) -> "Scenario":
+                       range_m: float | None = None, watch_every_rounds: int | None = None) -> "Scenario":
         """The scenario with command-line overrides. ``range_m`` sets the radio range and scales
         the interference range with it (their ratio stays the scenario's)."""
         s = self
+        if watch_every_rounds is not None:
+            try:
+                value = SCHEMA["membership"]["watch_every_rounds"](watch_every_rounds)
+            except ValueError as e:
+                raise ScenarioError("--watch-every-rounds", "membership.watch_every_rounds", str(e),
+                                    watch_every_rounds) from None
+            s = replace(s, membership=replace(s.membership, watch_every_rounds=value))
         if mobility is not None:
             if mobility not in MOBILITY:
                 raise ScenarioError("--mobility", "radio.mobility", f"one of {', '.join(MOBILITY)}", mobility)
