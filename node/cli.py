@@ -475,8 +475,12 @@ def sweep(
                                  "comma-separated."),
     ranges: str = typer.Option("", "--ranges", help="Radio ranges in metres, comma-separated (the interference "
                                "range scales with each); empty: the scenario's."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="A Dask distributed scheduler "
+                                            "(tcp://HOST:8786): its workers run the cells (default: a local pool)."),
+    transport: str = typer.Option("inproc", "--transport", help="inproc, or zenoh: each cell as robot processes "
+                                  "over Zenoh (slower; for spot checks)."),
 ) -> None:
-    """Run the paper's experiment grid in-process on all cores; a finished cell is never rerun."""
+    """Run the paper's experiment grid in-process on all cores (or a Dask cluster); a finished cell is never rerun."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -497,6 +501,8 @@ def sweep(
     if "netflood" in protos and "aata" in strat:
         _fail("--protocols netflood: AATA over netflood is not built; leave aata out")
     mobs = choices(mobility, MOBILITY, "--mobility", "mobility")
+    if transport not in sweep_mod.TRANSPORTS:
+        _fail(f"--transport: expected one of {', '.join(sweep_mod.TRANSPORTS)}, got {transport!r}")
     if "follow" in mobs and "netflood" in protos:
         _fail("--mobility follow: moving radios are built for Chaos runs; leave netflood out")
     try:
@@ -521,8 +527,11 @@ def sweep(
         def on_row(k: int, n: int, row: dict) -> None:
             bar.update(task, completed=k, total=n)
 
-        ran, skipped = sweep_mod.sweep(cells, out, jobs, on_row)
-    console.print(f"{ran} cells run, {skipped} already in {out}")
+        try:
+            ran, skipped = sweep_mod.sweep(cells, out, jobs, on_row, scheduler=scheduler, transport=transport)
+        except sweep_mod.SweepError as e:
+            _fail(str(e))
+    console.print(f"{ran} cells run, {skipped} already in {out}" + (f" (on {scheduler})" if scheduler else ""))
 
 
 @app.command()
