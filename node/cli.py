@@ -78,6 +78,8 @@ def _run_folder(out: Path | None, name: str, force: bool) -> Path:
             k += 1
             out = base.with_name(f"{base.name}-{k}")
         return out
+    if out.exists() and not out.is_dir():
+        _fail(f"--out {out}: expected a folder (for run.mcap and summary.json), and that is a file")
     held = [f for f in ("run.mcap", "summary.json") if (out / f).exists()]
     if held and not force:
         _fail(f"--out {out}: it already holds a run ({', '.join(held)}); give another --out, or --force to replace it")

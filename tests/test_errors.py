@@ -100,6 +100,10 @@ def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
     before = (runs[0] / "summary.json").stat().st_mtime_ns
     res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet", "--out", str(runs[0]), "--force"])
     assert res.exit_code == 0 and (runs[0] / "summary.json").stat().st_mtime_ns != before
+    # an --out that is a file: one line, not a traceback
+    (tmp_path / "a-file").write_text("x")
+    res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--out", str(tmp_path / "a-file")])
+    assert res.exit_code == 2 and "expected a folder" in res.output and "Traceback" not in res.output
     # compose prints; -o writes, and will not replace a different file without --force
     res = CliRunner().invoke(app, ["compose", "--robots", "2"])
     assert res.exit_code == 0 and "services:" in res.output
