@@ -651,14 +651,15 @@ def main() -> None:
     exit code 2, as every other error of ours."""
     import sys
 
-    try:
-        from click.exceptions import UsageError
-    except ImportError:  # (typer 0.2x carries its own click)
-        from typer._click.exceptions import UsageError
-
+    usage_errors = []  # typer 0.2x raises its own copy of click's; older typers, click's
+    for where in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            usage_errors.append(__import__(where, fromlist=["UsageError"]).UsageError)
+        except ImportError:
+            pass
     try:
         code = app(prog_name="mrta", standalone_mode=False)
-    except UsageError as e:
+    except tuple(usage_errors) as e:
         where = f"{e.ctx.command_path}: " if getattr(e, "ctx", None) is not None else ""
         typer.echo(f"error: {where}{e.format_message()} (see -h)", err=True)
         sys.exit(2)
