@@ -54,8 +54,9 @@ if ! podman image exists localhost/mrta-base:$SUITE; then
 fi
 
 # wheelhouses: this machine's (for image builds) and aarch64 (for the emulated robot), for the
-# dependencies pyproject.toml names now (a stamp per version of it)
-stamp=$(sha1sum pyproject.toml | cut -c1-12)
+# dependencies pyproject.toml names now (a stamp per list of them: other edits keep the cache)
+stamp=$(.venv/bin/python -c 'import hashlib, tomllib; d = tomllib.load(open("pyproject.toml", "rb"))["project"]
+print(hashlib.sha1(repr(d["dependencies"]).encode()).hexdigest()[:12])')
 if [ ! -f "$CACHE/wheels-amd64/.stamp-$stamp" ]; then
   rm -rf "$CACHE/wheels-amd64" && mkdir -p "$CACHE/wheels-amd64"
   $PIP download -q -d "$CACHE/wheels-amd64" . "setuptools>=77" 2>/dev/null \

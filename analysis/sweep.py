@@ -20,6 +20,7 @@ import csv
 import functools
 import multiprocessing as mp
 import os
+import socket
 import tempfile
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, NamedTuple
@@ -129,8 +130,12 @@ def _dask(todo: list[Cell], run, scheduler: str, retries: int) -> Iterator[dict]
     except ImportError:
         raise SweepError("--scheduler needs Dask's distributed scheduler: pip install 'mrta[cluster]' "
                          "(or 'dask[distributed]')") from None
-    try:
+    host, _, port = scheduler.removeprefix("tcp://").rpartition(":")
+    try:  # a refused connection is known at once; Dask's own connect retries for its whole timeout
+        socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
         client = Client(scheduler, timeout=30)
+    except ValueError:
+        raise SweepError(f"--scheduler {scheduler}: expected tcp://HOST:PORT") from None
     except (OSError, TimeoutError) as e:
         raise SweepError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({e})") from None
     with client:
