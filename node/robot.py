@@ -121,7 +121,7 @@ class Robot:
         if self.mobile:  # anyone may come in reach: the shim watches whom it must (node.mobility)
             self.neighbours = [j for j in range(scenario.n) if j != node]
         else:
-            self.neighbours = list((neighbours or scenario.interference_neighbours())[node])
+            self.neighbours = list(neighbours[node] if neighbours else scenario.interferers_of(node))
         cfg = scenario.chaos
         self._frozen = pos  # mobility: where the robot was last seen alive (a dead robot stays there)
         self._located: tuple[int, tuple[float, float]] = (-1, pos)  # mobility: (round, its position)

@@ -241,9 +241,15 @@ class Scenario:
     # --- topology -------------------------------------------------------------------------
     def interference_neighbours(self) -> list[list[int]]:
         """For each node i, the nodes j whose transmissions can affect reception at i."""
-        pos, p, m, seed = self.positions(), self.radio.tx_power_dbm, self.radio, self.seed
-        return [[j for j in range(self.n) if j != i and interferes(m, seed, j, pos[j], p, i, pos[i])]
-                for i in range(self.n)]
+        pos = self.positions()
+        return [self.interferers_of(i, pos) for i in range(self.n)]
+
+    def interferers_of(self, i: int, pos: list[tuple[float, float]] | None = None) -> list[int]:
+        """The nodes whose transmissions can affect reception at node ``i``: what one robot
+        process needs (n link computations, not the n x n of :meth:`interference_neighbours`;
+        at 250 robots the whole table cost each process 20 MB of link memo and its start-up)."""
+        pos, p, m, seed = pos or self.positions(), self.radio.tx_power_dbm, self.radio, self.seed
+        return [j for j in range(self.n) if j != i and interferes(m, seed, j, pos[j], p, i, pos[i])]
 
     def comm_neighbours(self) -> list[list[int]]:
         pos, p, m, seed = self.positions(), self.radio.tx_power_dbm, self.radio, self.seed

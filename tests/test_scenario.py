@@ -240,3 +240,11 @@ def test_a_mutated_scenario_is_refused_in_one_line_or_runs(name, field, value):
                  tasks=replace(sc.tasks, count=min(sc.tasks.count, 300)), faults=())
     s = launch(sc, RunOptions(transport="inproc", record=False))
     assert s["rounds"] >= 0 and not s["dead"]
+
+
+@pytest.mark.parametrize("name,robots", [("demo.toml", 60), ("paper-static.toml", 25), ("line.toml", 8)])
+def test_one_robots_interferers_are_its_row_of_the_whole_table(name, robots):
+    # a robot process computes only its own row (n links, not n x n): the same neighbours
+    sc = scenario_mod.load(f"scenarios/{name}").with_overrides(robots=robots)
+    table = sc.interference_neighbours()
+    assert all(sc.interferers_of(i) == table[i] for i in range(sc.n))
