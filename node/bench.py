@@ -2,22 +2,89 @@
 
 from __future__ import annotations
 
+import os
 import statistics
+import threading
 from pathlib import Path
 
 from .launcher import RunOptions, launch
 from .scenario import Scenario
 
 
+def _machine_used_kb() -> int:
+    m = {ln.split(":")[0]: int(ln.split()[1]) for ln in open("/proc/meminfo")}
+    return m["MemTotal"] - m["MemAvailable"]
+
+
+class RobotMemory:
+    """The memory of this process's robot children while a run goes (Linux ``/proc``): each robot
+    process's largest resident, proportional (PSS: shared pages split among their users) and
+    private set, its threads, and how far the machine's memory in use rose. A sampler every
+    0.25 s: a measurement, not a synchronisation."""
+
+    def __init__(self) -> None:
+        self.ok = os.path.exists("/proc/self/smaps_rollup")
+        self.peak: dict[int, tuple[int, int, int, int]] = {}
+        self.rise_kb = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> "RobotMemory":
+        if self.ok:
+            self._base = _machine_used_kb()
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+    def _sample(self) -> None:
+        me = os.getpid()
+        for name in os.listdir("/proc"):
+            if not name.isdigit():
+                continue
+            try:
+                if int(open(f"/proc/{name}/stat").read().rsplit(")", 1)[1].split()[1]) != me:
+                    continue
+                if b"node.proc\0node\0" not in open(f"/proc/{name}/cmdline", "rb").read():
+                    continue
+                v = {ln.split(":")[0]: int(ln.split()[1]) for ln in open(f"/proc/{name}/smaps_rollup").readlines()[1:]}
+                threads = next(int(ln.split()[1]) for ln in open(f"/proc/{name}/status") if ln.startswith("Threads"))
+            except (OSError, ValueError, IndexError, StopIteration):  # the process is gone meanwhile
+                continue
+            now = (v.get("Rss", 0), v.get("Pss", 0), v.get("Private_Clean", 0) + v.get("Private_Dirty", 0), threads)
+            old = self.peak.get(int(name), (0, 0, 0, 0))
+            self.peak[int(name)] = tuple(max(a, b) for a, b in zip(old, now))
+        self.rise_kb = max(self.rise_kb, _machine_used_kb() - self._base)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.25):
+            self._sample()
+
+    def figures(self) -> dict:
+        """Means over the robot processes (MB), or {} when nothing was sampled."""
+        if not self.peak:
+            return {}
+        n = len(self.peak)
+        mean = lambda i: sum(p[i] for p in self.peak.values()) / n  # noqa: E731
+        return {"robot_processes": n, "robot_rss_mb": round(mean(0) / 1024, 1), "robot_pss_mb": round(mean(1) / 1024, 1),
+                "robot_private_mb": round(mean(2) / 1024, 1), "robot_threads": round(mean(3), 1),
+                "machine_rise_mb": round(self.rise_kb / 1024)}
+
+
 def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path) -> list[dict]:
     rows = []
     for transport in transports:
-        runs = []
+        runs, mem = [], []
         for i in range(repeat):
-            s = launch(scenario, RunOptions(out=out / f"{transport}-{i}", transport=transport))
+            with RobotMemory() as m:
+                s = launch(scenario, RunOptions(out=out / f"{transport}-{i}", transport=transport))
             if s["dead"]:
                 raise RuntimeError(f"bench run {transport}-{i} lost robots {s['dead']}")
             runs.append(s)
+            mem.append(m.figures())
         med = lambda xs: statistics.median(xs) if xs else None  # noqa: E731
         startup = [r["timing"]["startup_s"] for r in runs if r["timing"]["startup_s"] is not None]
         rows.append({
@@ -35,5 +102,8 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
             "wall_per_virtual_s": med([r["wall_s"] / r["emulated_s"] for r in runs]),
             "messages_per_robot_tick": med([r["messages_per_robot_tick"] for r in runs
                                            if r.get("messages_per_robot_tick") is not None]),
+            # per robot process (zenoh): resident, proportional, private MB; threads; the machine's rise
+            **{k: med([m[k] for m in mem if k in m]) for k in ("robot_rss_mb", "robot_pss_mb", "robot_private_mb",
+                                                               "robot_threads", "machine_rise_mb")},
         })
     return rows

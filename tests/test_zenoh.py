@@ -347,3 +347,30 @@ def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_fi
         assert LAUNCHER_GONE in f.read_text(errors="replace"), f.name
     log_ = Log.read(out / "run.mcap")
     assert not log_.truncated and any(m.topic == "air" for m in log_.messages)
+
+
+def test_bench_measures_the_memory_of_every_robot_process():
+    import subprocess
+    import sys
+
+    from node.bench import RobotMemory
+
+    # stand-ins for two robot processes (their command line says node.proc node, as the
+    # launcher's children's does), up once they have loaded Zenoh and said so; and one other child
+    up = "import sys, zenoh; print('up', flush=True); sys.stdin.read()"
+    robots = [subprocess.Popen([sys.executable, "-c", up, "node.proc", "node", "--id", str(k)],
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE) for k in range(2)]
+    other = subprocess.Popen([sys.executable, "-c", up], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        for p in robots + [other]:
+            assert p.stdout.readline() == b"up\n"
+        m = RobotMemory()
+        m._base = 0
+        m._sample()
+        f = m.figures()
+        assert f["robot_processes"] == 2  # the two robots, not the other child
+        assert 1 < f["robot_private_mb"] <= f["robot_rss_mb"] and f["robot_threads"] >= 1
+    finally:
+        for p in robots + [other]:
+            p.kill()
+            p.wait()
