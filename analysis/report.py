@@ -35,7 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from node.radio import Rx  # noqa: E402
-from node.wire import TX, decode_air, decode_json, decode_rx  # noqa: E402
+from node.wire import OFF, TX, decode_air, decode_json, decode_rx  # noqa: E402
 
 from . import replay  # noqa: E402
 from .foxglove import robot_colour  # noqa: E402
@@ -151,8 +151,10 @@ class _Scan:
         self.tracks: dict[int, dict[int, tuple[float, float]]] = defaultdict(dict)  # robot -> round -> position
         self.links: dict[int, Counter] = defaultdict(Counter)  # round -> (a, b) -> frames decoded either way
         # robot -> rounds in which it acted (a record's tick is an action; its horizon only a promise of
-        # silence, so a killed robot, which acts no more, is absent until it rejoins)
+        # silence, so a killed robot, which acts no more, is absent until it rejoins), and the rounds
+        # a radio-off record spans (a netflood robot off until the end, finished, is not dead)
         self.present: dict[int, set[int]] = defaultdict(set)
+        off: list[tuple[int, int, int]] = []
         for m in log.messages:
             try:
                 if m.topic == "air":
@@ -160,6 +162,8 @@ class _Scan:
                     self.pos.setdefault(rec.node, (rec.x_m, rec.y_m))
                     self.tracks[rec.node].setdefault(round_of(rec.tick), (rec.x_m, rec.y_m))
                     self.present[round_of(rec.tick)].add(rec.node)
+                    if rec.action == OFF:
+                        off.append((rec.node, rec.tick, rec.horizon))
                     if rec.action == TX:
                         self.tx[rec.node][round_of(rec.tick)].append(rec.tick)
                 elif m.topic == "rx":
@@ -174,6 +178,10 @@ class _Scan:
                     self.results[int(r["node"])] = r
             except Exception:  # a damaged record is the verifier's business; the page shows the rest
                 continue
+        last = max(self.present, default=0)
+        for node, t, h in off:
+            for r in range(round_of(t), min(round_of(h - 1), last) + 1):
+                self.present[r].add(node)
 
 
 def _fault_windows(sc) -> list[tuple[str, int, int | None, int | None]]:
