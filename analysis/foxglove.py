@@ -307,3 +307,37 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
             log_time=ns)
         counts["metrics"] = counts.get("metrics", 0) + 1
     return counts
+
+
+# --- the layout (docs/foxglove-layout.json) -----------------------------------------------------
+
+METRIC_SERIES = (("nodes_complete", "robots complete"), ("tasks_allocated", "tasks allocated"),
+                 ("radio_on_s", "radio-on s"), ("collisions", "collisions"))
+
+
+def layout(extent_m: float = 1000.0):
+    """The layout that opens an export or a live view ready to watch, built with Foxglove's own
+    layout classes (``foxglove.layouts``), so it is in the format Foxglove reads: the 3D panel on
+    ``/scene`` seen from above over the task area, the Log panel on ``/log``, and the per-round
+    metrics plotted."""
+    from foxglove import layouts as fl
+
+    half = extent_m / 2
+    scene = fl.ThreeDeePanel(title="fleet", config=fl.ThreeDeeConfig(
+        topics={"/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
+        fixed_frame="world", follow_mode="follow-none",
+        camera_state=fl.ThreeDeeCameraState(distance=extent_m * 1.6, perspective=False, phi=0.0, theta_offset=0.0,
+                                            target=(half, half, 0.0), target_offset=(0.0, 0.0, 0.0),
+                                            target_orientation=(0.0, 0.0, 0.0, 1.0), fovy=45.0, near=0.5,
+                                            far=extent_m * 10)))
+    events = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render="/log", min_log_level=1))
+    metrics = fl.PlotPanel(title="per round", config=fl.PlotConfig(paths=[
+        fl.PlotSeries(value=f"/metrics.{field}", label=label, enabled=True, timestamp_method="receiveTime")
+        for field, label in METRIC_SERIES]))
+    side = fl.SplitContainer(direction="column", items=[fl.SplitItem(content=events), fl.SplitItem(content=metrics)])
+    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
+        fl.SplitItem(proportion=1.6, content=scene), fl.SplitItem(proportion=1, content=side)]))
+
+
+def layout_text() -> str:
+    return json.dumps(json.loads(layout().to_json()), indent=2) + "\n"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import threading
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -197,6 +198,26 @@ def test_export_foxglove_uses_foxglove_schemas_and_every_message_validates(tmp_p
     last_ids = {e.id for e in last.entities}
     assert {f"route/{k}" for k, q in summary["queues"].items() if q} <= last_ids
     assert any(e.id == "links" and e.lines and e.lines[0].points for e in first.entities)
+    # the layout in docs/ is Foxglove's own layout classes' output, and shows what the export holds:
+    # its panels' topics are channels of the export, its plotted fields are in every metrics message
+    from analysis.foxglove import SCHEMAS, layout_text
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "foxglove-layout.json").read_text()
+    assert text == layout_text()
+    panels, stack = [], [json.loads(text)["content"]]
+    while stack:
+        node = stack.pop()
+        if node["type"] == "panel":
+            panels.append(node)
+        else:
+            stack += [item["content"] for item in node["items"]]
+    assert sorted(p["panelType"] for p in panels) == ["Log", "Plot", "ThreeDee"]
+    by_type = {p["panelType"]: p["config"] for p in panels}
+    assert set(by_type["ThreeDee"]["topics"]) == {"/scene"} and by_type["ThreeDee"]["fixedFrame"] == "world"
+    assert by_type["Log"]["topicToRender"] == "/log"
+    fields = [s["value"].removeprefix("/metrics.") for s in by_type["Plot"]["paths"]]
+    assert fields and set(fields) <= set(SCHEMAS["metrics"]["properties"])
+    assert {"scene", "log", "metrics"} <= set(seen)
 
 
 
