@@ -382,8 +382,9 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     return ["--config", str(material.client_config(user))]
                 return ["--user", user, "--password", creds[user]] if user in creds else []
 
+            child = _child_args(scenario_path, scenario)  # (checked once: every child gets the same)
             recorder = subprocess.Popen(
-                py + ["record"] + _child_args(scenario_path, scenario)
+                py + ["record"] + child
                 + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")] + login("recorder")
                 + (["--realtime"] if opts.realtime else []),
                 stdout=f, stderr=subprocess.STDOUT, env=env)
@@ -391,7 +392,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 f = open(logs / (f"robot-{k}.log" if not rejoin else f"robot-{k}-rejoined.log"), "wb")
                 files.append(f)
                 return subprocess.Popen(
-                    py + ["node", "--id", str(k)] + _child_args(scenario_path, scenario)
+                    py + ["node", "--id", str(k)] + child
                     + ["--run", run_id, "--connect", endpoint, "--mode", opts.robot_mode,
                        "--start-timeout", str(opts.start_timeout_s)] + login(f"robot{k}")
                     + (["--realtime"] if opts.realtime else []) + (["--rejoin"] if rejoin else []),

@@ -58,6 +58,15 @@ COMMON = (
     Opt("--connect-timeout", "connect_timeout", float, 60.0,
         "Seconds to keep retrying the endpoints when the router is not up yet."),
 )
+# the options that change the scenario: Scenario.with_overrides' parameters, by the same names
+OVERRIDES = ("robots", "seed", "strategy", "tasks", "pattern", "protocol", "mobility", "range_m", "watch_every_rounds")
+
+
+def scenario_of(args: argparse.Namespace):
+    """The scenario a process runs: its file with the overrides it was given."""
+    return load(args.scenario).with_overrides(**{k: getattr(args, k) for k in OVERRIDES})
+
+
 OPTIONS = {
     "node": (Opt("--id", "id", str, None, "Robot id, 0-based.", env="MRTA_ID"), *COMMON,
              Opt("--start-timeout", "start_timeout", float, 120.0, "Seconds to wait for every participant."),
@@ -148,10 +157,7 @@ def _run(args) -> int:
             print(f"error: --id: expected an integer, got {args.id!r}", file=sys.stderr)
             return 2
     try:
-        sc = load(args.scenario).with_overrides(robots=args.robots, seed=args.seed, strategy=args.strategy,
-                                                tasks=args.tasks, pattern=args.pattern, protocol=args.protocol,
-                                                mobility=args.mobility, range_m=args.range_m,
-                                                watch_every_rounds=args.watch_every_rounds)
+        sc = scenario_of(args)
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -271,7 +271,7 @@ def test_robot_processes_get_every_override_or_the_run_is_refused():
     from dataclasses import replace
 
     from node.launcher import _child_args
-    from node.proc import namespace, parser
+    from node.proc import namespace, parser, scenario_of
     from node.scenario import load
 
     path = sweep.scenario_path("static")
@@ -279,10 +279,7 @@ def test_robot_processes_get_every_override_or_the_run_is_refused():
     sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
     args = _child_args(path, sc)
     # what a robot process makes of those arguments is the scenario the launcher meant
-    ns = parser().parse_args(["node", "--id", "0", *args])
-    got = load(ns.scenario).with_overrides(robots=ns.robots, seed=ns.seed, strategy=ns.strategy, tasks=ns.tasks,
-                                           pattern=ns.pattern, protocol=ns.protocol, mobility=ns.mobility,
-                                           range_m=ns.range_m, watch_every_rounds=ns.watch_every_rounds)
+    got = scenario_of(parser().parse_args(["node", "--id", "0", *args]))
     assert got == sc and namespace("node", {"range_m": 60.0}).range_m == 60.0
     with pytest.raises(ValueError, match="differs from this file in more than the overrides"):
         _child_args(path, replace(sc, chaos=replace(sc.chaos, rounds=3)))
