@@ -57,6 +57,16 @@ SCHEMAS = {
 WARN_EVENTS = {"neighbour_lost", "malformed", "sigkill"}
 
 
+def position_at(track: dict[int, tuple[float, float]], r: int, before=None):
+    """Where a robot's radio was in round ``r`` (``track``: round -> position, the rounds it was
+    heard in): its latest position at or before ``r``; before its first, ``before`` if given, else
+    that first position."""
+    past = [e for e in track if e <= r]
+    if past:
+        return track[max(past)]
+    return before if before is not None else track[min(track)]
+
+
 def robot_colour(k: int, n: int) -> tuple[float, float, float]:
     """Distinct colours for n robots: hues spread evenly, two lightness bands."""
     h = (k * 0.618033988749895) % 1.0  # golden-ratio steps: neighbours in id differ most
@@ -266,8 +276,7 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
         ents = []
         where = {}
         for k in range(n):
-            past = [e for e in track.get(k, {}) if e <= r]
-            x, y = track[k][max(past)] if past else starts[k]
+            x, y = position_at(track.get(k, {}), r, before=starts[k])
             where[k] = (x, y)
             ents.append(robot_entity(k, n, x, y, last_round_of[k] < r, ns, size))
         for t, task in tasks.items():

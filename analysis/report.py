@@ -38,7 +38,7 @@ from node.radio import Rx  # noqa: E402
 from node.wire import OFF, TX, decode_air, decode_json, decode_rx  # noqa: E402
 
 from . import replay  # noqa: E402
-from .foxglove import robot_colour  # noqa: E402
+from .foxglove import position_at, robot_colour  # noqa: E402
 from .log import Log  # noqa: E402
 
 # timeline cell codes (the page's legend shows STATE_NAMES in STATE_COLOURS)
@@ -104,7 +104,7 @@ def _motion(sc, tracks: dict[int, dict[int, tuple[float, float]]], links: dict[i
     for ax in axes.flat[len(shown):]:
         ax.axis("off")
     for ax, r in zip(axes.flat, shown):
-        here = {k: t[max((e for e in t if e <= r), default=min(t))] for k, t in tracks.items() if t}
+        here = {k: position_at(t, r) for k, t in tracks.items() if t}
         for (a, b), n in links.get(r, Counter()).items():
             if a in here and b in here:
                 ax.plot([here[a][0], here[b][0]], [here[a][1], here[b][1]], "-", color="tab:blue", lw=0.8, alpha=0.6)
@@ -120,7 +120,7 @@ def _motion(sc, tracks: dict[int, dict[int, tuple[float, float]]], links: dict[i
     return out + _svg(fig)
 
 
-def _views_cell(row: dict, n: int) -> str:
+def _views_text(row: dict, n: int) -> str:
     def ids(ks: list[int]) -> str:
         if ks == list(range(n)):
             return "all"
@@ -128,7 +128,7 @@ def _views_cell(row: dict, n: int) -> str:
         return f"all but {missing}" if len(missing) < len(ks) else str(ks)
     views = row.get("views") or []
     cell = "; ".join(f"{ids(v['members'])} ({len(v['complete'])}/{len(v['robots'])} complete)" for v in views)
-    return html.escape(cell + (" [watch]" if row.get("watch") else ""))
+    return cell + (" [watch]" if row.get("watch") else "")
 
 
 def _table(rows: list[tuple[str, str]]) -> str:
@@ -232,18 +232,15 @@ def _round_data(sc, s: dict, scan: _Scan, mobile: bool) -> tuple[list[dict], lis
         for i, v in enumerate(views):
             for k in v["robots"]:
                 view_of[k] = i
+        in_force = [(d, rob) for d, r0, r1, rob in windows if r0 <= r and (r1 is None or r < r1)]
         absent = {}
         for k in range(n):
             if k not in scan.present.get(r, set()):
-                why = [d for d, r0, r1, rob in windows if rob == k and r0 <= r and (r1 is None or r < r1)]
+                why = [d for d, rob in in_force if rob == k]
                 absent[k] = f"killed ({why[0]})" if why else "no records (crashed, or not started)"
         pos = None
         if mobile:
-            pos = {}
-            for k, t in scan.tracks.items():
-                if t:
-                    here = t[max((e for e in t if e <= r), default=min(t))]
-                    pos[k] = [round(here[0], 2), round(here[1], 2)]
+            pos = {k: [round(c, 2) for c in position_at(t, r)] for k, t in scan.tracks.items() if t}
         rounds.append({
             "round": r, "start_tick": start, "t_s": round(start * sc.chaos.slot_us / 1e6, 3), "len": length,
             "states": states, "rx": senders,
@@ -254,11 +251,11 @@ def _round_data(sc, s: dict, scan: _Scan, mobile: bool) -> tuple[list[dict], lis
             "radio_on_total": round(sum(x["radio_on_s"].values()), 4),
             "frames": x["frames_sent"], "collisions": x["collisions"], "captures": x["captures"],
             "tasks_allocated": x.get("tasks_allocated"), "agree": x["agree"], "watch": bool(x.get("watch")),
-            "views": views, "view_of": view_of, "views_text": html.unescape(_views_cell(x, n)),
+            "views": views, "view_of": view_of, "views_text": _views_text(x, n),
             "components": x["components"],
             "links": [[a, b, c] for (a, b), c in sorted(scan.links.get(r, Counter()).items())],
             "absent": absent, "pos": pos,
-            "faults": [d for d, r0, r1, _rob in windows if r0 <= r and (r1 is None or r < r1)],
+            "faults": [d for d, _rob in in_force],
             "events": [f"{f['kind']}: {f['fault']}" for f in s.get("faults", []) if f["round"] == r],
         })
     return rounds, notes
@@ -279,9 +276,8 @@ def _route_data(sc, scan: _Scan, states: dict[int, str]) -> dict:
             "robots": robots}
 
 
-def _data(sc, s: dict, scan: _Scan) -> dict:
+def _data(sc, s: dict, scan: _Scan, states: dict[int, str]) -> dict:
     mobile = sc.radio.mobility == "follow"
-    states = _robot_states(sc, scan.results)
     rounds, notes = _round_data(sc, s, scan, mobile)
     pts = list(scan.pos.values()) + [tuple(p) for x in rounds for p in (x["pos"] or {}).values()]
     xs, ys = [p[0] for p in pts] or [0.0], [p[1] for p in pts] or [0.0]
@@ -349,14 +345,15 @@ def build(path: str | Path) -> str:
                         ("makespan s", f"{s['makespan_s']:.1f}"),
                         ("convergence s", f"{s['convergence_s']:.2f}" if s["convergence_s"] is not None else "-"),
                         ("conflicts / unallocated", f"{s['conflicts']} / {s['unallocated']}")]
-    data = _data(sc, s, scan)
+    states = _robot_states(sc, scan.results)
+    data = _data(sc, s, scan, states)
     per_round = "".join(
         f"<tr data-round='{x['round']}'><td>{x['round']}</td><td>{x['nodes_complete']}/{len(x['completion_slots'])}</td>"
         f"<td>{x['last_completion_slot'] if x['last_completion_slot'] is not None else '-'}</td>"
         f"<td>{x['ticks_active']}</td><td>{sum(x['radio_on_s'].values()):.3f}</td><td>{x['frames_sent']}</td>"
         f"<td>{x['collisions']}</td><td>{x['captures']}</td><td>{x.get('tasks_allocated', '')}</td>"
         f"<td>{'yes' if x['agree'] else 'no'}</td><td>{len(x['links'])}</td><td>{len(x['components'])}</td>"
-        f"<td>{_views_cell(x, sc.n)}</td></tr>" for x in s["per_round"])
+        f"<td>{html.escape(_views_text(x, sc.n))}</td></tr>" for x in s["per_round"])
     robot_options = "".join(f"<option value='{k}'>robot {k}</option>" for k in range(sc.n))
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
@@ -380,7 +377,6 @@ def build(path: str | Path) -> str:
     if mobile:
         parts += ["<section><h2>Motion</h2>", _motion(sc, scan.tracks, scan.links, s["per_round"]), "</section>"]
     if s.get("faults") or s.get("dead"):
-        states = _robot_states(sc, scan.results)
         rows = "".join(
             f"<tr><td>{html.escape(f['fault'])}</td><td>{html.escape(f['kind'])}</td><td>{f['round']}</td>"
             f"<td>{f['recovered_round'] if f['recovered_round'] is not None else '-'}</td>"
