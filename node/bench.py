@@ -11,8 +11,18 @@ from .launcher import RunOptions, launch
 from .scenario import Scenario
 
 
+def _kb(path: str) -> dict[str, int]:
+    """The ``Name:  value kB`` lines of a /proc file (meminfo, smaps_rollup) as numbers."""
+    out = {}
+    for ln in open(path):
+        name, _, rest = ln.partition(":")
+        if " " not in name and rest.split() and rest.split()[0].isdigit():  # (not smaps_rollup's header)
+            out[name] = int(rest.split()[0])
+    return out
+
+
 def _machine_used_kb() -> int:
-    m = {ln.split(":")[0]: int(ln.split()[1]) for ln in open("/proc/meminfo")}
+    m = _kb("/proc/meminfo")
     return m["MemTotal"] - m["MemAvailable"]
 
 
@@ -26,6 +36,7 @@ class RobotMemory:
         self.ok = os.path.exists("/proc/self/smaps_rollup")
         self.peak: dict[int, tuple[int, int, int, int]] = {}
         self.rise_kb = 0
+        self._base = 0  # the machine's memory in use when the run started
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -50,7 +61,7 @@ class RobotMemory:
                     continue
                 if b"node.proc\0node\0" not in open(f"/proc/{name}/cmdline", "rb").read():
                     continue
-                v = {ln.split(":")[0]: int(ln.split()[1]) for ln in open(f"/proc/{name}/smaps_rollup").readlines()[1:]}
+                v = _kb(f"/proc/{name}/smaps_rollup")
                 threads = next(int(ln.split()[1]) for ln in open(f"/proc/{name}/status") if ln.startswith("Threads"))
             except (OSError, ValueError, IndexError, StopIteration):  # the process is gone meanwhile
                 continue

@@ -365,7 +365,6 @@ def test_bench_measures_the_memory_of_every_robot_process():
         for p in robots + [other]:
             assert p.stdout.readline() == b"up\n"
         m = RobotMemory()
-        m._base = 0
         m._sample()
         f = m.figures()
         assert f["robot_processes"] == 2  # the two robots, not the other child
