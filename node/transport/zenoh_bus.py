@@ -323,15 +323,6 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     return token, latest, subs
 
 
-def _zenoh_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("eclipse-zenoh")
-    except PackageNotFoundError:
-        return "?"
-
-
 def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
               start_timeout_s: float = 120.0, stall_timeout_s: float = 120.0,
               realtime: bool = False, arrive_m: float = 1.0, rejoin: bool = False) -> int:
@@ -499,9 +490,10 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 log.error("robot %d: %s", node, e)
                 token.undeclare()
                 return 3
-        log.info("robot %d: %s run %s: %d neighbours, %d rounds (%s, Python %s, zenoh %s)", node,
+        # (machine and Python, not zenoh's version: importlib.metadata is kept out of robot start-up)
+        log.info("robot %d: %s run %s: %d neighbours, %d rounds (%s, Python %s)", node,
                  "rejoined" if rejoin else "started", run_id, len(robot.neighbours), scenario.chaos.rounds,
-                 platform.machine(), platform.python_version(), _zenoh_version())
+                 platform.machine(), platform.python_version())
         code = 0
         if pacer is not None:
             # a rejoining robot's clock: its neighbours' latest tick is now
