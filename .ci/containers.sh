@@ -88,11 +88,11 @@ if [ -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ] && [ -f "$CACHE/wheels-arm64/.st
       > "$CACHE/debootstrap-arm64.log" 2>&1 || note "debootstrap (arm64) failed: see $CACHE/debootstrap-arm64.log"
   fi
   if [ -x "$arm/usr/bin/python3" ]; then
+    in_arm() { env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin chroot "$arm" "$@"; }  # (a clean environment)
     rm -rf "$arm/opt/mrta" "$arm/wheels" && cp -r "$CACHE/wheels-arm64" "$arm/wheels"
-    env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin chroot "$arm" /usr/bin/python3 -m venv /opt/mrta \
-      && env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin chroot "$arm" /opt/mrta/bin/pip install -q --no-index \
-           --find-links /wheels mrta \
-      && env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin chroot "$arm" /opt/mrta/bin/pip uninstall -q -y mrta \
+    in_arm /usr/bin/python3 -m venv /opt/mrta \
+      && in_arm /opt/mrta/bin/pip install -q --no-index --find-links /wheels mrta \
+      && in_arm /opt/mrta/bin/pip uninstall -q -y mrta \
       && touch "$arm/opt/mrta/.stamp-$stamp" || note "installing the aarch64 wheels failed"
     rm -rf "$arm/wheels"
   fi
