@@ -255,8 +255,9 @@ def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: lis
         lost.append({"task": t, "reason": why})
     extra_runs = [sorted(r, key=lambda x: x[1])[1:] for r in runs.values() if len(r) > 1]
     return {
-        "strategy": f"dbta{a.i}" if a.kind == "dbta" else f"pdbta{a.i}" if a.kind == "pdbta" else a.strategy,
+        "strategy": f"{a.kind}{a.i}" if a.kind in ("dbta", "pdbta", "rdbta") else a.strategy,
         **({"passes": a.passes} if a.kind == "pdbta" else {}),
+        **({"refine_iterations": a.refine_iterations} if a.kind == "rdbta" else {}),
         "bids_per_robot": a.i,
         "layout": a.layout,
         "rule": a.rule,

@@ -50,7 +50,7 @@ import math
 import struct
 from typing import Any
 
-from . import alloc
+from . import alloc, rng
 from .alloc import Entry, Table
 from .chaos import HEADER_BYTES, NotOurs
 from .radio import MAX_FRAME_BYTES
@@ -106,6 +106,14 @@ class Executor:
                 self._replan()
                 return True
         return False
+
+    def reroute(self, keep: set[int], tail: list[Task], now_us: int) -> None:
+        """A new route from now: the tasks in ``keep`` and those already set out for stay where
+        they are, ``tail`` follows them (assigned now), every other task is given up."""
+        self._plan = [(t, at) for (t, at), (_id, s, _f) in zip(self._plan, self.done) if t.id in keep or s < now_us]
+        held = {t.id for t, _ in self._plan}
+        self._plan += [(t, now_us) for t in tail if t.id not in held]
+        self._replan()
 
     def holds(self, task_id: int) -> bool:
         return any(t.id == task_id for t, _ in self._plan)
@@ -489,6 +497,146 @@ class PdbtaApp(DbtaApp):
                 "watch": self._watch, "pass": self._pass}
 
 
+class RdbtaApp(DbtaApp):
+    """DBTA, then refined routes (``rdbta``): this project's extension, not the paper's.
+
+    DBTA_i allocates (i = 2 bids by default), as in the paper, but a robot does not set out for
+    what it won until the routes are refined. Refinement happens at the end of a complete round
+    whose table is empty (nobody had anything left to bid on: every robot that completed it knows
+    that), as of the round after the last allocation (so that robots that completed different
+    empty rounds refine alike), and, while tasks still arrive, at the end of every
+    ``REFINE_EVERY``-th round if complete, provided something was allocated since the last one. Every robot then runs the same deterministic
+    search (:mod:`node.refine`) on an input built from common knowledge only: the members, their
+    start positions, the owner of every task (the complete rounds' allocations), the previous
+    refinement's plans and the round's hard end. Plans of the previous refinement keep the tasks
+    a robot may have set out for by then (judged on the earliest it could have started each,
+    from that refinement's plans); everything else may move between robots and be reordered; the
+    tasks allocated since come after, in task-id order. Every robot that holds the same owners
+    and took part in the same refinements computes the same plans, so agreement is DBTA's own;
+    the robot's route (its queue) becomes its plan. Its cost is computation, not radio: the
+    packet and Chaos rounds are DBTA's, bids are made on the queue as DBTA's would be.
+    Membership, re-pooling, repairs and watch rounds are DBTA's; re-pooled or re-allocated tasks
+    are refined after their allocation."""
+
+    REFINE_EVERY = 5  # rounds, while tasks arrive (10 s with the paper's 2 s period)
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.route = Executor(self.exec.start, self.cfg.speed_mps)  # what the robot does (self.exec: what it bids on)
+        self.refined: dict[int, list[tuple[int, int]]] = {}  # robot -> (task, assigned at the latest): the last refinement
+        self.refinements: list[dict] = []
+        self._since = False  # something was allocated since the last refinement
+        self._last_alloc = -1  # the last complete round that allocated
+        self._learned: dict[int, int] = {}  # task -> the round I learnt it was allocated in
+        self._periodic = 0  # the last REFINE_EVERY-round period I refined in (while tasks arrive)
+        self._view_at: dict[int, int] = {}  # round -> its members (the recent ones)
+
+    def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
+        out = super().finish(r, table, complete, now_us)
+        if not complete:
+            return out
+        me = self.node
+        for t, _s, _f in list(self.route.done):  # repairs: a task of mine another claim won
+            if self.allocated.get(t) != me:
+                self.route.drop(t, now_us)
+        if out["allocation"]:
+            self._since, self._last_alloc = True, r
+            for t in out["allocation"]:
+                self._learned.setdefault(int(t), r)
+        # as of which round: a robot that missed the round after the last allocation (and so
+        # refines after a later empty one) refines the same plans as those that did not; while
+        # tasks arrive, every REFINE_EVERY-th round, on the tasks allocated before it (a robot
+        # that missed that round refines as of it at its next complete round)
+        as_of = None
+        if self._since and not table:
+            as_of = self._last_alloc + 1
+        elif self._since and self.scenario.chaos.round_start_tick(r) * self.slot_us < self.last_arrival_us \
+                and r // self.REFINE_EVERY > self._periodic:
+            as_of = r // self.REFINE_EVERY * self.REFINE_EVERY
+            self._periodic = r // self.REFINE_EVERY
+        if as_of is not None:
+            moved = self._refine(as_of, now_us)
+            self._since = any(self._learned.get(t, -1) >= as_of for t in self.allocated)
+            out["allocation"] = {str(t): w for t, w in sorted({**{int(t): w for t, w in out["allocation"].items()},
+                                                                **moved}.items())}
+            out["refined"] = self.refinements[-1]
+        return out
+
+    def on_view(self, r: int, members: int, now_us: int) -> None:
+        super().on_view(r, members, now_us)
+        self._view_at[r] = members
+        self._view_at.pop(r - 64, None)
+
+    def _repool(self, j: int, r: int) -> None:
+        super()._repool(j, r)
+        self.refined.pop(j, None)
+        for t in [t for t in self._learned if t not in self.allocated]:
+            del self._learned[t]
+
+    def _refine(self, r: int, now_us: int) -> dict[int, int]:
+        """Refine every member's plan as of round ``r``'s hard end; the tasks that changed robot.
+        (Plans say a refined task was assigned then; a robot applying later starts it later.)"""
+        from . import refine
+
+        c = self.scenario.chaos
+        end = self._latest_assign_us(r)
+        early = c.max_slots * self._fps * c.slot_us  # a task's latest assignment minus its earliest
+        view = self._view_at.get(r, self.view)  # the members of round r, if I took part in it
+        members = [j for j in range(self.scenario.n) if view >> j & 1 and j not in self.gone]
+        free, pos, frozen, movable = [], [], {}, {}
+        owned: dict[int, list[int]] = {}
+        for t, j in sorted(self.allocated.items()):
+            if self._learned.get(t, -1) < r:  # (allocated as of round r; later ones wait their turn)
+                owned.setdefault(j, []).append(t)
+        for j in members:
+            plan = [(self.by_id[t], at) for t, at in self.refined.get(j, []) if self.allocated.get(t) == j]
+            late = Executor.route(self.starts[j], self.cfg.speed_mps, plan).done
+            soon = Executor.route(self.starts[j], self.cfg.speed_mps, [(t, at - early) for t, at in plan]).done
+            cut = max((k + 1 for k, (_t, s, _f) in enumerate(soon) if s <= end), default=0)
+            frozen[j] = [(t.id, at) for t, at in plan[:cut]]
+            held = {t.id for t, _ in plan}
+            movable[j] = [t.id for t, _ in plan[cut:]] + [t for t in owned.get(j, []) if t not in held]
+            free.append(max(end, late[cut - 1][2] if cut else 0))
+            last = plan[cut - 1][0] if cut else None
+            pos.append((last.x_m, last.y_m) if last else self.starts[j])
+        tasks = {t: (self.by_id[t].x_m, self.by_id[t].y_m) for j in members for t in movable[j]}
+        before = [refine.Instance.cost_of(free[k], pos[k], [tasks[t] for t in movable[j]], self.cfg.speed_mps)
+                  for k, j in enumerate(members)]
+        routes = refine.refined(tuple(free), tuple(pos), tuple(sorted(tasks.items())),
+                                tuple(tuple(movable[j]) for j in members), self.cfg.speed_mps,
+                                self.cfg.refine_iterations, rng.mix64(self.scenario.seed, "refine", r))
+        moved: dict[int, int] = {}
+        for k, j in enumerate(members):
+            moved.update({t: j for t in routes[k] if self.allocated.get(t) != j})
+            self.refined[j] = frozen[j] + [(t, end) for t in routes[k]]
+            self.plans[j] = list(self.refined[j])
+        for t, j in moved.items():
+            self.allocated[t] = j
+            if t in self.announce:
+                self.announce.remove(t)
+        for k, j in enumerate(members):
+            fin = dict(self.replay_plan(j))
+            for t in routes[k]:
+                self.won_with[t] = Entry(t, j, 1, alloc.utility((fin[t] - now_us) / 1e6))
+                if j == self.node:
+                    self.won_view[t] = self.view
+        if self.node in members:
+            mine = routes[members.index(self.node)]
+            keep = {t for t, _ in frozen[self.node]}
+            for ex in (self.route, self.exec):
+                ex.reroute(keep, [self.by_id[t] for t in mine], now_us)
+        after = [refine.Instance.cost_of(free[k], pos[k], [tasks[t] for t in routes[k]], self.cfg.speed_mps)
+                 for k in range(len(members))]
+        self.refinements.append({"round": r, "moved": len(moved), "tasks": len(tasks),
+                                 "longest_before_s": max(before, default=0) / 1e6,
+                                 "longest_after_s": max(after, default=0) / 1e6})
+        return moved
+
+    def summary(self) -> dict:
+        return {**super().summary(), "queue": [[t, s, f] for t, s, f in self.route.done],
+                "refinements": self.refinements}
+
+
 class AataApp(_Allocating):
     """AATA: all-to-all bid matrix, one page of tasks per Chaos round, then centralized greedy."""
 
@@ -594,6 +742,8 @@ def make(scenario: Scenario, node: int, pos, initiator: bool, bid_override=None)
     tasks = scenario.task_list()
     if scenario.allocation.kind == "aata":
         return AataApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator)
+    if scenario.allocation.kind == "rdbta":
+        return RdbtaApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator, bid_override)
     if scenario.allocation.kind == "pdbta":
         return PdbtaApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator, bid_override)
     return DbtaApp(node, scenario, tasks, pos, scenario.chaos.slot_us, initiator, bid_override)

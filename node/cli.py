@@ -137,7 +137,7 @@ def run(
     secure: bool = typer.Option(False, "--secure", help="zenoh: TLS, a random password per robot and per-robot access "
                                 "control (made in OUT/secure)."),
     protocol: Optional[str] = typer.Option(None, "--protocol", help="chaos (default) or netflood (override)."),
-    strategy: Optional[str] = typer.Option(None, "--strategy", help="dbta, dbta1..dbta5, ibta, aata (override)."),
+    strategy: Optional[str] = typer.Option(None, "--strategy", help="dbta, dbta1..dbta5, ibta, aata, pdbta, pdbta1..pdbta5, rdbta, rdbta1..rdbta5 (override)."),
     tasks: Optional[int] = typer.Option(None, "--tasks", help="Override tasks.count."),
     pattern: Optional[str] = typer.Option(None, "--pattern", help="static, continuous, spiking (override)."),
     mobility: Optional[str] = typer.Option(None, "--mobility", help="fixed (radios stay at the start positions) or "

@@ -134,7 +134,7 @@ class Robot:
 
             origins = set(scenario.netflood.originators) or None
             if cfg.app == "alloc":
-                if scenario.allocation.kind in ("aata", "pdbta"):
+                if scenario.allocation.kind in ("aata", "pdbta", "rdbta"):
                     raise ValueError(f"{scenario.allocation.kind.upper()} over netflood is not built: use dbta or ibta "
                                      "with --protocol netflood")
                 flood = DbtaFlood(self.app, scenario.n)

@@ -24,7 +24,8 @@ from .runtime.faults import Fault, FaultPlan, check_fit, parse_faults
 from .tasks import PATTERNS, TasksConfig
 
 STRATEGIES = ("none", "dbta", "ibta", "aata", "dbta1", "dbta2", "dbta3", "dbta4", "dbta5",
-              "pdbta", "pdbta1", "pdbta2", "pdbta3", "pdbta4", "pdbta5")
+              "pdbta", "pdbta1", "pdbta2", "pdbta3", "pdbta4", "pdbta5",
+              "rdbta", "rdbta1", "rdbta2", "rdbta3", "rdbta4", "rdbta5")
 LAYOUT_NAMES = ("2x103", "20x13")
 PDBTA_BIDS = 5  # bids per robot of pdbta (pdbta1..pdbta5: as many as the name says)
 
@@ -32,8 +33,10 @@ PDBTA_BIDS = 5  # bids per robot of pdbta (pdbta1..pdbta5: as many as the name s
 @dataclass(frozen=True)
 class AllocConfig:
     """How tasks are allocated: ``strategy`` none (plain Chaos app), dbta (DBTA_i with i = bids),
-    dbta1..dbta5, ibta, aata, or pdbta (this project's extension: DBTA in ``passes`` Chaos rounds
-    per allocation, 5 bids; pdbta1..pdbta5: that many bids)."""
+    dbta1..dbta5, ibta, aata, or this project's extensions: pdbta (DBTA in ``passes`` Chaos
+    rounds per allocation, 5 bids; pdbta1..pdbta5: that many bids) and rdbta (DBTA_i, then every
+    robot refines the agreed routes by the same deterministic search, ``refine_iterations``;
+    rdbta1..rdbta5: that many bids)."""
     strategy: str = "none"
     bids: int = 2
     layout: str = "2x103"
@@ -43,10 +46,11 @@ class AllocConfig:
     max_rounds: int = 600
     repool_rounds: int = 3  # a robot out of the view this many round starts in a row: its tasks go back
     passes: int = 2  # pdbta: Chaos rounds per allocation (node.allocapp.PdbtaApp)
+    refine_iterations: int = 100  # rdbta: ruin-and-recreate iterations of the refinement (node.refine)
 
     @property
     def kind(self) -> str:
-        for k in ("dbta", "pdbta"):
+        for k in ("dbta", "pdbta", "rdbta"):
             if self.strategy.startswith(k):
                 return k
         return self.strategy
@@ -55,8 +59,8 @@ class AllocConfig:
     def i(self) -> int:
         if self.strategy == "ibta":
             return 1
-        if self.strategy.startswith("dbta") and len(self.strategy) > 4:
-            return int(self.strategy[4:])
+        if self.strategy[:4] in ("dbta", "rdbt") and self.strategy[-1].isdigit():
+            return int(self.strategy[-1])
         if self.strategy.startswith("pdbta"):
             return int(self.strategy[5:]) if len(self.strategy) > 5 else PDBTA_BIDS
         return self.bids
@@ -411,7 +415,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "strategy": _str(STRATEGIES), "bids": _int(1, 5), "layout": _str(LAYOUT_NAMES),
         "rule": _str(("algorithm2", "all_wins")), "initiator_bids": _int(1, 5),
         "speed_mps": _float(0, 1000, unit="m/s", strict=True), "max_rounds": _int(1, 100_000),
-        "repool_rounds": _int(1, 1000), "passes": _int(1, 8),
+        "repool_rounds": _int(1, 1000), "passes": _int(1, 8), "refine_iterations": _int(0, 100_000),
     },
     "membership": {"enabled": _bool, "suspect_rounds": _int(1, 1000), "isolation_rounds": _int(1, 1000),
                    "watch_every_rounds": _int(0, 100_000)},

@@ -393,17 +393,19 @@ def test_pdbta_bids_again_in_the_second_pass_and_beats_dbta_on_route_quality(tmp
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
 
 
-def test_pdbta_reallocates_a_dead_robots_tasks():
+@pytest.mark.parametrize("strategy", ["pdbta", "rdbta"])
+def test_extensions_reallocate_a_dead_robots_tasks(strategy):
     from node.launcher import RunOptions, launch
 
-    sc = load("scenarios/paper-static-kill5.toml").with_overrides(strategy="pdbta", tasks=40)
+    sc = load("scenarios/paper-static-kill5.toml").with_overrides(strategy=strategy, tasks=40)
     s = launch(sc, RunOptions(transport="inproc", record=False, baseline=False))
     assert s["tasks_completed"] == s["tasks_total"] and s["tasks_lost"] == 0, s["lost"]
 
 
-def test_pdbta_over_netflood_is_refused():
+@pytest.mark.parametrize("strategy", ["pdbta", "rdbta"])
+def test_extensions_over_netflood_are_refused(strategy):
     from node.robot import Robot
 
-    sc = load("scenarios/line.toml").with_overrides(protocol="netflood", strategy="pdbta", tasks=4)
-    with pytest.raises(ValueError, match="PDBTA over netflood is not built"):
+    sc = load("scenarios/line.toml").with_overrides(protocol="netflood", strategy=strategy, tasks=4)
+    with pytest.raises(ValueError, match=f"{strategy.upper()} over netflood is not built"):
         Robot(sc, 0)

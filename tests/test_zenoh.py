@@ -120,7 +120,7 @@ def test_malformed_air_records_are_counted_and_dropped(tmp_path, scenario_file):
     assert {e["node"] for e in events} <= {target - 1, target + 1, target - 2, target + 2}
 
 
-@pytest.mark.parametrize("strategy", ["dbta", "aata", "pdbta"])
+@pytest.mark.parametrize("strategy", ["dbta", "aata", "pdbta", "rdbta"])
 def test_allocation_over_processes_equals_inproc(tmp_path, strategy):
     sc = load("scenarios/paper-continuous.toml").with_overrides(strategy=strategy, tasks=14, robots=9, seed=4)
     z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh"))
