@@ -2,7 +2,8 @@
 
 ``python -m analysis.optimum_study [-o docs/results/optimum.csv] [--seeds 15] [--tasks 20,60,140]``
 runs the sweep's cells (25 robots, ``scenarios/paper-<pattern>.toml``, in process, resumable)
-for DBTA_2, IBTA, AATA and this project's PDBTA (DBTA in 2 passes, 5 bids), computes the
+for DBTA_2, IBTA, AATA and this project's PDBTA (DBTA in 2 passes, 5 bids) and RDBTA (DBTA_2,
+then refined routes), computes the
 offline optimum of every instance once (:mod:`analysis.bound`, OR-Tools, ``--time-limit`` s,
 resumable too: ``<out>-bounds.csv``), and prints the table per strategy and task count: route
 makespan / optimum (mean, min, max), convergence, radio-on, conflicts, and the solver's time. It
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from . import sweep as sweep_mod
 
-STRATEGIES = ("dbta", "ibta", "aata", "pdbta")
+STRATEGIES = ("dbta", "ibta", "aata", "pdbta", "rdbta")
 BOUND_COLUMNS = ("pattern", "tasks", "robots", "seed", "optimal_makespan_s", "lower_bound_s", "greedy_makespan_s",
                  "method", "solver_s")
 
@@ -104,7 +105,7 @@ def figure(t: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     marks = {20: "o", 60: "s", 140: "^"}
-    colours = {"dbta": "tab:blue", "ibta": "tab:orange", "aata": "tab:green", "pdbta": "tab:red"}
+    colours = {"dbta": "tab:blue", "ibta": "tab:orange", "aata": "tab:green", "pdbta": "tab:red", "rdbta": "tab:purple"}
     for ax, x, label in ((axes[0], "radio_on_s", "radio-on time, all robots (s)"),
                          (axes[1], "convergence_s", "convergence time (s)")):
         for r in t:

@@ -502,33 +502,40 @@ class RdbtaApp(DbtaApp):
 
     DBTA_i allocates (i = 2 bids by default), as in the paper, but a robot does not set out for
     what it won until the routes are refined. Refinement happens at the end of a complete round
-    whose table is empty (nobody had anything left to bid on: every robot that completed it knows
-    that), as of the round after the last allocation (so that robots that completed different
-    empty rounds refine alike), and, while tasks still arrive, at the end of every
-    ``REFINE_EVERY``-th round if complete, provided something was allocated since the last one. Every robot then runs the same deterministic
-    search (:mod:`node.refine`) on an input built from common knowledge only: the members, their
-    start positions, the owner of every task (the complete rounds' allocations), the previous
-    refinement's plans and the round's hard end. Plans of the previous refinement keep the tasks
-    a robot may have set out for by then (judged on the earliest it could have started each,
-    from that refinement's plans); everything else may move between robots and be reordered; the
-    tasks allocated since come after, in task-id order. Every robot that holds the same owners
-    and took part in the same refinements computes the same plans, so agreement is DBTA's own;
-    the robot's route (its queue) becomes its plan. Its cost is computation, not radio: the
-    packet and Chaos rounds are DBTA's, bids are made on the queue as DBTA's would be.
+    whose table came back empty after an allocation: nobody had anything left to bid on or to
+    claim, so every member held every arrived task as allocated, and every robot that completed
+    the round knows that. It is computed as of the round after the last allocation, with that
+    round's members, so that robots that completed different empty rounds refine alike. Every
+    robot runs the same deterministic search (:mod:`node.refine`) on an input built from common
+    knowledge only: the members, their start positions, the owner of every task (the complete
+    rounds' allocations), the previous refinement's plans and that round's hard end. Plans of the
+    previous refinement keep the tasks a robot may have set out for by then (judged on the
+    earliest it could have started each); everything else may move between robots and be
+    reordered; the tasks allocated since come after, in task-id order. Every robot that holds the
+    same owners and took part in the same refinements computes the same plans, so agreement is
+    DBTA's own; the robot's route (its queue) becomes its plan. Its cost is computation, not
+    radio: the packet and Chaos rounds are DBTA's; bids are made on the queue, as DBTA's are.
     Membership, re-pooling, repairs and watch rounds are DBTA's; re-pooled or re-allocated tasks
-    are refined after their allocation."""
+    are refined after their allocation. After a partition healed or a robot came back, nobody's
+    plan is known to every member: each robot then reorders only its own tasks, alone.
 
-    REFINE_EVERY = 5  # rounds, while tasks arrive (10 s with the paper's 2 s period)
+    Not refined while tasks keep arriving every round (no round comes back empty): robots then
+    wait. A refinement every K rounds during arrivals was tried and dropped: a robot that
+    completed such a round while others did not refined alone, on owners the others did not
+    yet hold (measured: tasks done twice or never on 3 of 150 small fleets, against DBTA's 1),
+    for 2.5-4 % of makespan on the paper's dynamic patterns."""
 
     def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
         self.route = Executor(self.exec.start, self.cfg.speed_mps)  # what the robot does (self.exec: what it bids on)
-        self.refined: dict[int, list[tuple[int, int]]] = {}  # robot -> (task, assigned at the latest): the last refinement
+        self.refined: dict[int, list[tuple[int, int]]] = {}  # robot -> its plan of the last refinement
+        # the robots whose plans every member knows: those of my last refinement (at the start
+        # nobody has set out, and everybody knows it), less those re-pooled and back since
+        self.known = self.full
+        self._first_round: int | None = None
         self.refinements: list[dict] = []
         self._since = False  # something was allocated since the last refinement
         self._last_alloc = -1  # the last complete round that allocated
-        self._learned: dict[int, int] = {}  # task -> the round I learnt it was allocated in
-        self._periodic = 0  # the last REFINE_EVERY-round period I refined in (while tasks arrive)
         self._view_at: dict[int, int] = {}  # round -> its members (the recent ones)
 
     def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
@@ -541,37 +548,32 @@ class RdbtaApp(DbtaApp):
                 self.route.drop(t, now_us)
         if out["allocation"]:
             self._since, self._last_alloc = True, r
-            for t in out["allocation"]:
-                self._learned.setdefault(int(t), r)
-        # as of which round: a robot that missed the round after the last allocation (and so
-        # refines after a later empty one) refines the same plans as those that did not; while
-        # tasks arrive, every REFINE_EVERY-th round, on the tasks allocated before it (a robot
-        # that missed that round refines as of it at its next complete round)
-        as_of = None
         if self._since and not table:
-            as_of = self._last_alloc + 1
-        elif self._since and self.scenario.chaos.round_start_tick(r) * self.slot_us < self.last_arrival_us \
-                and r // self.REFINE_EVERY > self._periodic:
-            as_of = r // self.REFINE_EVERY * self.REFINE_EVERY
-            self._periodic = r // self.REFINE_EVERY
-        if as_of is not None:
-            moved = self._refine(as_of, now_us)
-            self._since = any(self._learned.get(t, -1) >= as_of for t in self.allocated)
+            # as of the round after the last allocation: a robot that missed that round (and
+            # so refines after a later empty one) refines the same plans as those that did not
+            moved = self._refine(self._last_alloc + 1, now_us)
+            self._since = False
             out["allocation"] = {str(t): w for t, w in sorted({**{int(t): w for t, w in out["allocation"].items()},
                                                                 **moved}.items())}
             out["refined"] = self.refinements[-1]
         return out
 
     def on_view(self, r: int, members: int, now_us: int) -> None:
+        if self._first_round is None:
+            self._first_round = r
+            if r > 0:  # a later life (a restart): it knows nobody's plans
+                self.known = 0
+        self.known &= ~(members & self._gone_mask())  # back after its tasks were re-pooled
         super().on_view(r, members, now_us)
         self._view_at[r] = members
         self._view_at.pop(r - 64, None)
 
+    def _gone_mask(self) -> int:
+        return sum(1 << j for j in self.gone)
+
     def _repool(self, j: int, r: int) -> None:
         super()._repool(j, r)
         self.refined.pop(j, None)
-        for t in [t for t in self._learned if t not in self.allocated]:
-            del self._learned[t]
 
     def _refine(self, r: int, now_us: int) -> dict[int, int]:
         """Refine every member's plan as of round ``r``'s hard end; the tasks that changed robot.
@@ -582,12 +584,16 @@ class RdbtaApp(DbtaApp):
         end = self._latest_assign_us(r)
         early = c.max_slots * self._fps * c.slot_us  # a task's latest assignment minus its earliest
         view = self._view_at.get(r, self.view)  # the members of round r, if I took part in it
-        members = [j for j in range(self.scenario.n) if view >> j & 1 and j not in self.gone]
+        # refined only if every member's plan is known to all: after a partition healed, or a
+        # robot came back (its tasks were re-pooled, or it is a later life, which knows nobody's
+        # plans), nobody's is any more, and every robot only reorders its own tasks, alone, to
+        # the end of the run
+        members = [j for j in range(self.scenario.n) if view >> j & 1 and j not in self.gone] \
+            if view & self.known == view else []
         free, pos, frozen, movable = [], [], {}, {}
         owned: dict[int, list[int]] = {}
         for t, j in sorted(self.allocated.items()):
-            if self._learned.get(t, -1) < r:  # (allocated as of round r; later ones wait their turn)
-                owned.setdefault(j, []).append(t)
+            owned.setdefault(j, []).append(t)
         for j in members:
             plan = [(self.by_id[t], at) for t, at in self.refined.get(j, []) if self.allocated.get(t) == j]
             late = Executor.route(self.starts[j], self.cfg.speed_mps, plan).done
@@ -605,6 +611,8 @@ class RdbtaApp(DbtaApp):
         routes = refine.refined(tuple(free), tuple(pos), tuple(sorted(tasks.items())),
                                 tuple(tuple(movable[j]) for j in members), self.cfg.speed_mps,
                                 self.cfg.refine_iterations, rng.mix64(self.scenario.seed, "refine", r))
+        if members:
+            self.known = view
         moved: dict[int, int] = {}
         for k, j in enumerate(members):
             moved.update({t: j for t in routes[k] if self.allocated.get(t) != j})
@@ -625,12 +633,30 @@ class RdbtaApp(DbtaApp):
             keep = {t for t, _ in frozen[self.node]}
             for ex in (self.route, self.exec):
                 ex.reroute(keep, [self.by_id[t] for t in mine], now_us)
+        else:  # plans are not everyone's: I do what I hold, in the best order I find alone
+            self._reorder(owned.get(self.node, []), now_us, r)
         after = [refine.Instance.cost_of(free[k], pos[k], [tasks[t] for t in routes[k]], self.cfg.speed_mps)
                  for k in range(len(members))]
-        self.refinements.append({"round": r, "moved": len(moved), "tasks": len(tasks),
+        self.refinements.append({"round": r, "moved": len(moved), "tasks": len(tasks), "robots": len(members),
                                  "longest_before_s": max(before, default=0) / 1e6,
                                  "longest_after_s": max(after, default=0) / 1e6})
         return moved
+
+    def _reorder(self, mine: list[int], now_us: int, r: int) -> None:
+        """My route alone: what I set out for stays, my other tasks in the order the search finds."""
+        from . import refine
+
+        started = [(t, s, f) for t, s, f in self.route.done if s < now_us]
+        keep = {t for t, _s, _f in started}
+        last = self.by_id[started[-1][0]] if started else None
+        rest = [t for t in mine if t not in keep]
+        tasks = tuple((t, (self.by_id[t].x_m, self.by_id[t].y_m)) for t in sorted(rest))
+        free = max(now_us, started[-1][2] if started else 0)
+        [order] = refine.refined((free,), ((last.x_m, last.y_m) if last else self.starts[self.node],), tasks,
+                                 (tuple(rest),), self.cfg.speed_mps, self.cfg.refine_iterations,
+                                 rng.mix64(self.scenario.seed, "refine", r, self.node))
+        for ex in (self.route, self.exec):
+            ex.reroute(keep, [self.by_id[t] for t in order], now_us)
 
     def summary(self) -> dict:
         return {**super().summary(), "queue": [[t, s, f] for t, s, f in self.route.done],

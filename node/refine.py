@@ -237,6 +237,8 @@ def _recreate(inst: Instance, routes: Routes, costs: list[int], out: list[int]) 
 
 def refine(inst: Instance, routes: Routes, iterations: int = 200, ruin: int = 8, seed: int = 0) -> Routes:
     """Routes (task ids per robot) improved from ``routes``; see the module's docstring."""
+    if not inst.m:
+        return []
     cur = [[inst.index[t] for t in r] for r in routes]
     costs = _descend(inst, cur)
     best, best_key = [list(r) for r in cur], _key(costs)

@@ -36,12 +36,13 @@ def _key(inst: refine.Instance, routes) -> tuple[int, int]:
 
 
 @settings(max_examples=40, deadline=None, derandomize=True)
-@given(seed=st.integers(0, 10_000), m=st.integers(1, 6), n=st.integers(0, 25), iterations=st.integers(0, 20),
+@given(seed=st.integers(0, 10_000), m=st.integers(0, 6), n=st.integers(0, 25), iterations=st.integers(0, 20),
        data=st.data())
 def test_refinement_keeps_every_task_once_and_never_makes_the_routes_worse(seed, m, n, iterations, data):
+    n = n if m else 0  # (no robot: nothing to route)
     starts, tasks = _random(seed, m, n)
     free = data.draw(st.lists(st.integers(0, 10**8), min_size=m, max_size=m))
-    owner = data.draw(st.lists(st.integers(0, m - 1), min_size=n, max_size=n))
+    owner = data.draw(st.lists(st.integers(0, max(0, m - 1)), min_size=n, max_size=n))
     routes = [[t.id for t in tasks if owner[t.id] == k] for k in range(m)]
     inst = _inst(starts, tasks, free)
     out = refine.refine(inst, routes, iterations=iterations, seed=seed)
@@ -111,3 +112,13 @@ def test_rdbta_refines_dbta_routes_toward_the_optimum_and_replays(tmp_path):
     assert refs[0]["moved"] > 0 and refs[0]["longest_after_s"] < refs[0]["longest_before_s"]
     v = replay.verify(tmp_path / "r" / "run.mcap")
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(x) for x in v.divergences[:3]])
+
+
+@pytest.mark.parametrize("scenario,tasks", [("line-faults.toml", None), ("paper-static-partition.toml", 60)])
+def test_rdbta_after_a_heal_or_a_restart_keeps_every_task(scenario, tasks):
+    # a robot back in the view (a healed partition, a restarted robot) does not know the others'
+    # plans: nobody refines across robots any more, each orders its own tasks; none is lost
+    sc = load(f"scenarios/{scenario}").with_overrides(strategy="rdbta", tasks=tasks)
+    s = launch(sc, RunOptions(transport="inproc", record=False, baseline=False))
+    assert s["tasks_completed"] == s["tasks_total"] and s["tasks_lost"] == 0, s["lost"]
+    assert s["duplicated_tasks"] == s["conflicts"]

@@ -1,0 +1,84 @@
+"""How often allocation ends with a task done twice or not at all, on random small fleets.
+
+``python -m analysis.agreement_study [--cases 150] [--strategies dbta,rdbta]`` runs the same
+random cases (2-9 robots, 1-30 tasks, the paper's three task patterns, no frame loss: the
+property of ``tests/test_alloc.py`` and ``tests/test_refine.py`` with more examples) for each
+strategy, in process, and prints the cases whose run had conflicts, tasks done twice, lost or
+never allocated. Small fleets on the paper's 2 s period are where Chaos rounds most often end
+incomplete for some robots (collisions), so where the robots' views differ.
+
+``--lossy`` runs instead the paper's static setup (25 robots, 140 tasks, seeds 1-3) with 10, 30
+and 50 % of frames lost; ``--dynamic`` its continuous and spiking patterns (seeds 1-3): a row
+per run, or the means per strategy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+from dataclasses import replace
+
+
+def cases(n: int, seed: int = 5) -> list[tuple[int, int, int, str]]:
+    rng = random.Random(seed)
+    return [(rng.randint(2, 9), rng.randint(1, 30), rng.randint(0, 10_000),
+             rng.choice(["static", "continuous", "spiking"])) for _ in range(n)]
+
+
+def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str) -> dict:
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(robots=robots, tasks=tasks, seed=seed,
+                                                                 strategy=strategy)
+    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
+    s = launch(sc, RunOptions(transport="inproc", record=False))
+    return {k: s[k] for k in ("conflicts", "duplicated_tasks", "tasks_lost", "unallocated", "tasks_completed")}
+
+
+def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0) -> dict:
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=140, seed=seed)
+    sc = replace(sc, radio=replace(sc.radio, loss_prob=loss), membership=replace(sc.membership, watch_every_rounds=0))
+    s = launch(sc, RunOptions(transport="inproc", record=False))
+    return {k: s[k] for k in ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "route_makespan_s",
+                              "makespan_s", "convergence_s")}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.agreement_study", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", type=int, default=150)
+    ap.add_argument("--strategies", default="dbta,rdbta")
+    ap.add_argument("--lossy", action="store_true", help="the 25-robot static setup with frames lost")
+    ap.add_argument("--dynamic", action="store_true", help="the 25-robot continuous and spiking patterns")
+    args = ap.parse_args(argv)
+    if args.lossy:
+        for loss in (0.1, 0.3, 0.5):
+            for strategy in args.strategies.split(","):
+                for seed in (1, 2, 3):
+                    print(f"loss {loss} {strategy} seed {seed}: {paper(strategy, 'static', seed, loss)}", flush=True)
+        return 0
+    if args.dynamic:
+        for pattern in ("continuous", "spiking"):
+            for strategy in args.strategies.split(","):
+                runs = [paper(strategy, pattern, seed) for seed in (1, 2, 3)]
+                mean = {k: round(sum(r[k] for r in runs) / len(runs), 1) for k in runs[0]}
+                print(f"{pattern} {strategy}: {mean}", flush=True)
+        return 0
+    todo = cases(args.cases)
+    for strategy in args.strategies.split(","):
+        bad = []
+        for c in todo:
+            m = run(strategy, *c)
+            if m["conflicts"] or m["duplicated_tasks"] or m["tasks_lost"] or m["unallocated"] or m["tasks_completed"] != c[1]:
+                bad.append((c, m))
+        print(f"{strategy}: {len(bad)} of {len(todo)} cases with a task done twice or not at all")
+        for c, m in bad:
+            print(f"  robots={c[0]} tasks={c[1]} seed={c[2]} pattern={c[3]}: {m}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
