@@ -7,6 +7,7 @@ import random
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -74,7 +75,7 @@ def test_refinement_is_the_same_in_another_process():
             "print(json.dumps(refine.refine(inst, a['r'], iterations=15, seed=11)))")
     arg = json.dumps({"s": starts, "t": {t.id: (t.x_m, t.y_m) for t in tasks}, "r": routes})
     there = subprocess.run([sys.executable, "-c", code], input=arg, capture_output=True, text=True, check=True,
-                           env={"PYTHONHASHSEED": "123", "PATH": ""}, cwd=str(__import__("pathlib").Path(__file__).parent.parent))
+                           env={"PYTHONHASHSEED": "123", "PATH": ""}, cwd=Path(__file__).resolve().parent.parent)
     assert json.loads(there.stdout) == here
 
 
@@ -115,10 +116,16 @@ def test_rdbta_refines_dbta_routes_toward_the_optimum_and_replays(tmp_path):
 
 
 @pytest.mark.parametrize("scenario,tasks", [("line-faults.toml", None), ("paper-static-partition.toml", 60)])
-def test_rdbta_after_a_heal_or_a_restart_keeps_every_task(scenario, tasks):
+def test_rdbta_after_a_heal_or_a_restart_keeps_every_task(tmp_path, scenario, tasks):
     # a robot back in the view (a healed partition, a restarted robot) does not know the others'
     # plans: nobody refines across robots any more, each orders its own tasks; none is lost
+    from analysis import log
+
     sc = load(f"scenarios/{scenario}").with_overrides(strategy="rdbta", tasks=tasks)
-    s = launch(sc, RunOptions(transport="inproc", record=False, baseline=False))
+    s = launch(sc, RunOptions(transport="inproc", out=tmp_path, baseline=False))
     assert s["tasks_completed"] == s["tasks_total"] and s["tasks_lost"] == 0, s["lost"]
     assert s["duplicated_tasks"] == s["conflicts"]
+    results = list(log.json_messages(tmp_path / "run.mcap", "result"))
+    assert len(results) == sc.n
+    for res in results:  # each robot's last refinement was its own tasks alone
+        assert res["refinements"] and res["refinements"][-1]["robots"] == 0, (res["node"], res["refinements"])
