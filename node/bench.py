@@ -52,15 +52,23 @@ class RobotMemory:
             self._thread.join()
 
     def _sample(self) -> None:
+        # robot processes: children of this process that say node.proc node, or children of its
+        # fork server (node.forkserver: the launcher's robots are forked from it)
         me = os.getpid()
+        procs = {}
         for name in os.listdir("/proc"):
-            if not name.isdigit():
+            if name.isdigit():
+                try:
+                    procs[int(name)] = (int(open(f"/proc/{name}/stat").read().rsplit(")", 1)[1].split()[1]),
+                                        open(f"/proc/{name}/cmdline", "rb").read())
+                except (OSError, ValueError, IndexError):  # the process is gone meanwhile
+                    continue
+        servers = {pid for pid, (ppid, cmd) in procs.items() if ppid == me and b"node.forkserver" in cmd}
+        for pid, (ppid, cmd) in procs.items():
+            name = str(pid)
+            if not (ppid == me and b"node.proc\0node\0" in cmd or ppid in servers):
                 continue
             try:
-                if int(open(f"/proc/{name}/stat").read().rsplit(")", 1)[1].split()[1]) != me:
-                    continue
-                if b"node.proc\0node\0" not in open(f"/proc/{name}/cmdline", "rb").read():
-                    continue
                 v = _kb(f"/proc/{name}/smaps_rollup")
                 threads = next(int(ln.split()[1]) for ln in open(f"/proc/{name}/status") if ln.startswith("Threads"))
             except (OSError, ValueError, IndexError, StopIteration):  # the process is gone meanwhile

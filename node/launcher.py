@@ -1,8 +1,9 @@
 """``mrta run``: start a whole run, wait for it, summarise it.
 
 With the ``zenoh`` transport the launcher opens an embedded Zenoh router (a zenoh-python
-session in router mode), spawns the recorder and one fresh interpreter per robot (never a
-fork), and watches their events to show progress. It decides no reception and relays no frame.
+session in router mode), spawns the recorder and the robots (forked from a server that
+imported their code once and never opens a Zenoh session, :mod:`node.forkserver`; or one fresh
+interpreter each), and watches their events to show progress. It decides no reception and relays no frame.
 With ``inproc`` the very same robot code runs in this process over an in-memory bus.
 
 Either way the run leaves ``OUT/run.mcap`` and ``OUT/summary.json``.
@@ -26,6 +27,7 @@ from typing import Callable
 
 from analysis import summary as summary_mod
 
+from .forkserver import Forked, ForkServer
 from .recorder import McapRecorder
 from .scenario import Scenario
 from .wire import Malformed, decode_event, decode_json, decode_result, key_robot
@@ -299,6 +301,15 @@ def _n_tasks(scenario: Scenario) -> int:
     return len(scenario.task_list()) if scenario.chaos.app == "alloc" else 0
 
 
+START_WINDOW = 32  # robots started at a time (see the start of _launch_zenoh's loop)
+
+
+def _use_forkserver() -> bool:
+    """Robots are forked from a server that imported their modules once (node.forkserver),
+    unless ``MRTA_FORKSERVER=0`` or the platform cannot fork."""
+    return hasattr(os, "fork") and os.environ.get("MRTA_FORKSERVER", "1") != "0"
+
+
 def _child_args(scenario_path: Path, scenario: Scenario) -> list[str]:
     """The overrides that turned the file into ``scenario``, for every child process. Checked: a
     scenario changed in a way no override says (a child would run another one) is refused."""
@@ -355,7 +366,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     q: queue.SimpleQueue = queue.SimpleQueue()
     py = [sys.executable, "-m", "node.proc"]  # = `mrta node/record`, without typer (the same options)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    procs: dict[int, subprocess.Popen] = {}
+    procs: dict[int, subprocess.Popen | Forked] = {}
+    forks: ForkServer | None = None
     restarted: dict[int, int] = {}  # robot -> exit code of its killed process
     recorder: subprocess.Popen | None = None
     files = []
@@ -388,24 +400,41 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 + ["--run", run_id, "--connect", endpoint, "--out", str(out / "run.mcap")] + login("recorder")
                 + (["--realtime"] if opts.realtime else []),
                 stdout=f, stderr=subprocess.STDOUT, env=env)
-            def spawn(k: int, rejoin: bool = False) -> subprocess.Popen:
-                f = open(logs / (f"robot-{k}.log" if not rejoin else f"robot-{k}-rejoined.log"), "wb")
-                files.append(f)
-                return subprocess.Popen(
-                    py + ["node", "--id", str(k)] + child
-                    + ["--run", run_id, "--connect", endpoint, "--mode", opts.robot_mode,
-                       "--start-timeout", str(opts.start_timeout_s)] + login(f"robot{k}")
-                    + (["--realtime"] if opts.realtime else []) + (["--rejoin"] if rejoin else []),
-                    stdout=f, stderr=subprocess.STDOUT, env=env)
+            if forks is None and _use_forkserver():
+                forks = ForkServer(env)
 
-            for k in range(scenario.n):
-                procs[k] = spawn(k)
-                if opts.kill.get(k) == -1:  # dies before the start barrier
-                    procs[k].send_signal(signal.SIGKILL)
-                    prog.dead.add(k)
+            def spawn(k: int, rejoin: bool = False):
+                path = logs / (f"robot-{k}.log" if not rejoin else f"robot-{k}-rejoined.log")
+                argv = (["node", "--id", str(k)] + child
+                        + ["--run", run_id, "--connect", endpoint, "--mode", opts.robot_mode,
+                           "--start-timeout", str(opts.start_timeout_s)] + login(f"robot{k}")
+                        + (["--realtime"] if opts.realtime else []) + (["--rejoin"] if rejoin else []))
+                if forks is not None:  # forked from the server: its imports are done already
+                    return forks.spawn(argv, path)
+                f = open(path, "wb")
+                files.append(f)
+                return subprocess.Popen(py + argv, stdout=f, stderr=subprocess.STDOUT, env=env)
+
+            # robots are started a window at a time: the next once one of those starting is up
+            # (its liveliness token came) or ended. 250 robots forked at once opened their
+            # sessions together, and the router, starved, dropped some (they saw the launcher go)
+            waiting = list(range(scenario.n))
+            up: set[int] = set()
+
+            def start_more() -> None:
+                starting = sum(1 for j, p in procs.items() if j not in up and p.poll() is None)
+                while waiting and starting < START_WINDOW:
+                    k = waiting.pop(0)
+                    procs[k] = spawn(k)
+                    starting += 1
+                    if opts.kill.get(k) == -1:  # dies before the start barrier
+                        procs[k].send_signal(signal.SIGKILL)
+                        prog.dead.add(k)
+
+            start_more()
             deadline = time.monotonic() + opts.start_timeout_s + opts.finish_timeout_s
             last_ui = 0.0
-            while any(p.poll() is None for p in procs.values()):
+            while waiting or any(p.poll() is None for p in procs.values()):
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"run did not finish within {opts.start_timeout_s + opts.finish_timeout_s:.0f} s")
                 try:
@@ -434,6 +463,11 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     _take_result(*payload, results, scenario, rejects)
                 elif kind == "alive" and payload[1]:
                     prog.started += 1
+                    k = key_robot(payload[0])
+                    if k is not None:
+                        up.add(k)
+                if waiting:
+                    start_more()
                 if prog.phase == "starting":
                     # a robot whose process ended before the run started will never be there:
                     # say so, so that nobody waits for it at the start barrier
@@ -465,6 +499,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                 if p.poll() is None:
                     p.kill()
                     p.wait()
+            if forks is not None:
+                forks.close()
             for f in files:
                 f.close()
             for s in subs:

@@ -320,9 +320,14 @@ def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_fi
             sub = s.declare_subscriber("mrta/orphans/event/*", lambda sample: started.set())
             assert started.wait(120), "the run never started"
             sub.undeclare()
-        children = [int(p) for p in subprocess.run(["ps", "-o", "pid=", "--ppid", str(launcher.pid)],
+        def kids(pid: int) -> list[int]:
+            return [int(p) for p in subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)],
                                                    capture_output=True, text=True).stdout.split()]
-        assert len(children) == 9  # 8 robots and the recorder
+
+        # the recorder, the fork server and its 8 robots (MRTA_FORKSERVER=0: the robots directly)
+        children = kids(launcher.pid)
+        children += [k for c in children for k in kids(c)]
+        assert len(children) == (9 if os.environ.get("MRTA_FORKSERVER") == "0" else 10)
         fds = [os.pidfd_open(pid) for pid in children]
         launcher.send_signal(signal.SIGKILL)
         launcher.wait()
