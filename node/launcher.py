@@ -3,7 +3,8 @@
 With the ``zenoh`` transport the launcher opens an embedded Zenoh router (a zenoh-python
 session in router mode), spawns the recorder and the robots (forked from a server that
 imported their code once and never opens a Zenoh session, :mod:`node.forkserver`; or one fresh
-interpreter each), and watches their events to show progress. It decides no reception and relays no frame.
+interpreter each), and watches their events to show progress. It decides no reception and
+relays no frame.
 With ``inproc`` the very same robot code runs in this process over an in-memory bus.
 
 Either way the run leaves ``OUT/run.mcap`` and ``OUT/summary.json``.
