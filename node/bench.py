@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import statistics
 import threading
+import time
 from pathlib import Path
 
 from .launcher import RunOptions, launch
@@ -96,14 +97,21 @@ class RobotMemory:
 def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path) -> list[dict]:
     rows = []
     for transport in transports:
-        runs, mem = [], []
+        runs, mem, launcher = [], [], []
         for i in range(repeat):
+            cpu = time.process_time()
             with RobotMemory() as m:
                 s = launch(scenario, RunOptions(out=out / f"{transport}-{i}", transport=transport))
+            cpu = time.process_time() - cpu
             if s["dead"]:
                 raise RuntimeError(f"bench run {transport}-{i} lost robots {s['dead']}")
             runs.append(s)
             mem.append(m.figures())
+            # zenoh: this process is the launcher and its embedded router, which routes every
+            # message; its CPU per message handed to a robot should not grow with N
+            delivered = sum(s.get("messages_received", {}).values())
+            if transport == "zenoh" and delivered:
+                launcher.append((cpu, 1e6 * cpu / delivered))
         med = lambda xs: statistics.median(xs) if xs else None  # noqa: E731
         startup = [r["timing"]["startup_s"] for r in runs if r["timing"]["startup_s"] is not None]
         rows.append({
@@ -121,6 +129,8 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
             "wall_per_virtual_s": med([r["wall_s"] / r["emulated_s"] for r in runs]),
             "messages_per_robot_tick": med([r["messages_per_robot_tick"] for r in runs
                                            if r.get("messages_per_robot_tick") is not None]),
+            "launcher_cpu_s": med([c for c, _ in launcher]),
+            "launcher_cpu_us_per_message": med([u for _, u in launcher]),
             # per robot process (zenoh): resident, proportional, private MB; threads; the machine's rise
             **{k: med([m[k] for m in mem if k in m]) for k in ("robot_rss_mb", "robot_pss_mb", "robot_private_mb",
                                                                "robot_threads", "machine_rise_mb")},

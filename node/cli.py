@@ -634,7 +634,8 @@ def bench(
     for h in ["transport", "active ticks/s (median)", "robot-ticks on/s (median)", "whole run wall s (median)",
               "start-up s (median)",
               "virtual s", "wall per virtual s", "messages per robot per active tick",
-              "robot MB: resident / private (median)", "machine MB in use (rise)"]:
+              "robot MB: resident / private (median)", "machine MB in use (rise)",
+              "launcher+router CPU us per message"]:
         table.add_column(h, justify="right")
     for r in rows:
         table.add_row(r["transport"], f"{r['active_ticks_per_s']:.0f}",
@@ -643,7 +644,8 @@ def bench(
                       f"{r['virtual_s']:.2f}", f"{r['wall_per_virtual_s']:.3f}",
                       f"{r['messages_per_robot_tick']:.2f}" if r["messages_per_robot_tick"] is not None else "-",
                       f"{r['robot_rss_mb']:.1f} / {r['robot_private_mb']:.1f}" if r["robot_rss_mb"] is not None else "-",
-                      f"{r['machine_rise_mb']:.0f}" if r["machine_rise_mb"] is not None else "-")
+                      f"{r['machine_rise_mb']:.0f}" if r["machine_rise_mb"] is not None else "-",
+                      f"{r['launcher_cpu_us_per_message']:.1f}" if r["launcher_cpu_us_per_message"] is not None else "-")
     Console().print(table)
     if as_json:
         print(json.dumps(rows, indent=2))

@@ -20,6 +20,7 @@ The launcher side is :class:`ForkServer`, whose :meth:`ForkServer.spawn` returns
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -81,6 +82,10 @@ def serve() -> int:
     # to report their exits
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _preload()
+    # what was imported moves to the collector's permanent generation: a child's collections
+    # then never walk it, so its pages stay shared with the server's (copy-on-write)
+    gc.collect()
+    gc.freeze()
     rfd, wfd = os.pipe()
     os.set_blocking(rfd, False)
     os.set_blocking(wfd, False)

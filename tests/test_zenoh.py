@@ -354,6 +354,14 @@ def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_fi
     assert not log_.truncated and any(m.topic == "air" for m in log_.messages)
 
 
+def test_bench_reports_the_launchers_cpu_per_message(tmp_path):
+    from node.bench import run_bench
+
+    [row] = run_bench(load("scenarios/line.toml"), ["zenoh"], 1, tmp_path)
+    assert row["launcher_cpu_s"] > 0 and row["messages_per_robot_tick"] > 0
+    assert 0 < row["launcher_cpu_us_per_message"] < 1e6 * row["launcher_cpu_s"]
+
+
 def test_bench_measures_the_memory_of_every_robot_process():
     import subprocess
     import sys
