@@ -25,26 +25,32 @@ def cases(n: int, seed: int = 5) -> list[tuple[int, int, int, str]]:
              rng.choice(["static", "continuous", "spiking"])) for _ in range(n)]
 
 
-def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str) -> dict:
+AGREEMENT = ("conflicts", "duplicated_tasks", "tasks_lost", "unallocated", "tasks_completed")
+QUALITY = ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "route_makespan_s", "makespan_s",
+           "convergence_s")
+
+
+def one(strategy: str, pattern: str, seed: int, tasks: int, robots: int | None = None, loss: float = 0.0,
+        keys: tuple[str, ...] = QUALITY) -> dict:
+    """One in-process run of ``scenarios/paper-<pattern>.toml`` without watch rounds: ``keys`` of its summary."""
     from node.launcher import RunOptions, launch
     from node.scenario import load
 
-    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(robots=robots, tasks=tasks, seed=seed,
-                                                                 strategy=strategy)
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=tasks, seed=seed,
+                                                                 robots=robots)
     sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
+    if loss:
+        sc = replace(sc, radio=replace(sc.radio, loss_prob=loss))
     s = launch(sc, RunOptions(transport="inproc", record=False))
-    return {k: s[k] for k in ("conflicts", "duplicated_tasks", "tasks_lost", "unallocated", "tasks_completed")}
+    return {k: s[k] for k in keys}
+
+
+def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str) -> dict:
+    return one(strategy, pattern, seed, tasks, robots, keys=AGREEMENT)
 
 
 def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0) -> dict:
-    from node.launcher import RunOptions, launch
-    from node.scenario import load
-
-    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=140, seed=seed)
-    sc = replace(sc, radio=replace(sc.radio, loss_prob=loss), membership=replace(sc.membership, watch_every_rounds=0))
-    s = launch(sc, RunOptions(transport="inproc", record=False))
-    return {k: s[k] for k in ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "route_makespan_s",
-                              "makespan_s", "convergence_s")}
+    return one(strategy, pattern, seed, 140, loss=loss)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,6 +32,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+from node.refine import travel_us
 from node.scenario import Scenario
 from node.tasks import Task
 
@@ -72,7 +73,7 @@ def route_finish_s(start: tuple[float, float], route: list[Task], speed: float) 
     release), straight at ``speed``). Microsecond rounding as the executor's."""
     pos, free = start, 0
     for t in route:
-        free = max(t.arrival_us, free) + int(round(_d(pos, (t.x_m, t.y_m)) / speed * 1e6))
+        free = max(t.arrival_us, free) + travel_us(pos, (t.x_m, t.y_m), speed)
         pos = (t.x_m, t.y_m)
     return free / 1e6
 
@@ -92,7 +93,7 @@ def greedy(starts: list[tuple[float, float]], tasks: list[Task], speed: float) -
         best = None
         for t in left:
             for k in range(len(starts)):
-                c = max(t.arrival_us, free[k]) + int(round(_d(pos[k], (t.x_m, t.y_m)) / speed * 1e6))
+                c = max(t.arrival_us, free[k]) + travel_us(pos[k], (t.x_m, t.y_m), speed)
                 key = (c, t.id, k)
                 if best is None or key < best:
                     best = key

@@ -46,11 +46,10 @@ waits for. What the robots do with it:
 
 from __future__ import annotations
 
-import math
 import struct
 from typing import Any
 
-from . import alloc, rng
+from . import alloc, refine, rng
 from .alloc import Entry, Table
 from .chaos import HEADER_BYTES, NotOurs
 from .radio import MAX_FRAME_BYTES
@@ -78,7 +77,7 @@ class Executor:
         return ex
 
     def travel_us(self, a: tuple[float, float], b: tuple[float, float]) -> int:
-        return int(round(math.hypot(b[0] - a[0], b[1] - a[1]) / self.speed * 1e6))
+        return refine.travel_us(a, b, self.speed)
 
     def completion_s(self, task: Task, now_us: int) -> float:
         start = max(now_us, self.free_at_us)
@@ -578,8 +577,6 @@ class RdbtaApp(DbtaApp):
     def _refine(self, r: int, now_us: int) -> dict[int, int]:
         """Refine every member's plan as of round ``r``'s hard end; the tasks that changed robot.
         (Plans say a refined task was assigned then; a robot applying later starts it later.)"""
-        from . import refine
-
         c = self.scenario.chaos
         end = self._latest_assign_us(r)
         early = c.max_slots * self._fps * c.slot_us  # a task's latest assignment minus its earliest
@@ -644,8 +641,6 @@ class RdbtaApp(DbtaApp):
 
     def _reorder(self, mine: list[int], now_us: int, r: int) -> None:
         """My route alone: what I set out for stays, my other tasks in the order the search finds."""
-        from . import refine
-
         started = [(t, s, f) for t, s, f in self.route.done if s < now_us]
         keep = {t for t, _s, _f in started}
         last = self.by_id[started[-1][0]] if started else None

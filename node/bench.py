@@ -66,17 +66,16 @@ class RobotMemory:
                     continue
         servers = {pid for pid, (ppid, cmd) in procs.items() if ppid == me and b"node.forkserver" in cmd}
         for pid, (ppid, cmd) in procs.items():
-            name = str(pid)
             if not (ppid == me and b"node.proc\0node\0" in cmd or ppid in servers):
                 continue
             try:
-                v = _kb(f"/proc/{name}/smaps_rollup")
-                threads = next(int(ln.split()[1]) for ln in open(f"/proc/{name}/status") if ln.startswith("Threads"))
+                v = _kb(f"/proc/{pid}/smaps_rollup")
+                threads = next(int(ln.split()[1]) for ln in open(f"/proc/{pid}/status") if ln.startswith("Threads"))
             except (OSError, ValueError, IndexError, StopIteration):  # the process is gone meanwhile
                 continue
             now = (v.get("Rss", 0), v.get("Pss", 0), v.get("Private_Clean", 0) + v.get("Private_Dirty", 0), threads)
-            old = self.peak.get(int(name), (0, 0, 0, 0))
-            self.peak[int(name)] = tuple(max(a, b) for a, b in zip(old, now))
+            old = self.peak.get(pid, (0, 0, 0, 0))
+            self.peak[pid] = tuple(max(a, b) for a, b in zip(old, now))
         self.rise_kb = max(self.rise_kb, _machine_used_kb() - self._base)
 
     def _run(self) -> None:

@@ -36,6 +36,12 @@ Routes = list[list[int]]
 NEAR = 12  # a task is tried in the routes of this many of its nearest tasks
 
 
+def travel_us(a: tuple[float, float], b: tuple[float, float], speed_mps: float) -> int:
+    """Straight from a to b at ``speed_mps``, in whole microseconds: the executor's rule
+    (:class:`node.allocapp.Executor`), the bound's and the search's."""
+    return int(round(math.hypot(b[0] - a[0], b[1] - a[1]) / speed_mps * 1e6))
+
+
 class Instance:
     """Robots' free times and positions, task positions, and the integer travel times."""
 
@@ -46,7 +52,7 @@ class Instance:
         self.ids = sorted(tasks)
         self.index = {t: self.m + i for i, t in enumerate(self.ids)}
         pts = list(pos) + [tasks[t] for t in self.ids]
-        self.d = [[int(round(math.hypot(b[0] - a[0], b[1] - a[1]) / speed_mps * 1e6)) for b in pts] for a in pts]
+        self.d = [[travel_us(a, b, speed_mps) for b in pts] for a in pts]
         # each task's other tasks, nearest first (ties: lower id): the ruin's neighbourhoods
         self.near = {i: sorted((j for j in range(self.m, len(pts)) if j != i), key=lambda j: (self.d[i][j], j))
                      for i in range(self.m, len(pts))}
@@ -56,7 +62,7 @@ class Instance:
         """A route's cost from its points (the rounding of :class:`Instance`'s travel times)."""
         c = free_us
         for p in route:
-            c += int(round(math.hypot(p[0] - pos[0], p[1] - pos[1]) / speed_mps * 1e6))
+            c += travel_us(pos, p, speed_mps)
             pos = p
         return c
 
@@ -95,11 +101,11 @@ def _two_opt(inst: Instance, k: int, r: list[int]) -> bool:
                 break
         if not better:
             # or-opt: move path[i..i+s-1] elsewhere (kept in order)
+            base = inst.cost(k, path[1:])
             for s in (1, 2, 3):
                 for i in range(1, n - s + 2):
                     seg = path[i:i + s]
                     rest = path[:i] + path[i + s:]
-                    base = inst.cost(k, path[1:])
                     for j in range(1, len(rest) + 1):
                         if j == i:
                             continue
@@ -153,6 +159,10 @@ def _inter(inst: Instance, routes: Routes, costs: list[int]) -> bool:
     best = None
     m = inst.m
     ranked = sorted(range(m), key=lambda k: -costs[k])[:3]
+
+    def longest_but(a: int, b: int) -> int:  # the longest route other than a's and b's
+        return next((costs[k] for k in ranked if k != a and k != b), 0)
+
     route_of = {i: k for k, r in enumerate(routes) for i in r}
     empty = [k for k in range(m) if not routes[k]]
     for a in range(m):
@@ -164,13 +174,7 @@ def _inter(inst: Instance, routes: Routes, costs: list[int]) -> bool:
                 if b == a:
                     continue
                 cb, q = _best_insert(inst, b, routes[b], i, costs[b])
-                top = ca if ca > cb else cb
-                for k in ranked:
-                    if k != a and k != b:
-                        if costs[k] > top:
-                            top = costs[k]
-                        break
-                new = (top, key[1] - costs[a] - costs[b] + ca + cb)
+                new = (max(longest_but(a, b), ca, cb), key[1] - costs[a] - costs[b] + ca + cb)
                 if new < key and (best is None or new < best[0]):
                     best = (new, ("move", a, p, b, q))
     if best is None:
@@ -186,26 +190,21 @@ def _inter(inst: Instance, routes: Routes, costs: list[int]) -> bool:
                     na, nb = ra[:p] + ra[p + 1:], rb[:q] + rb[q + 1:]
                     ca, pa = _best_insert(inst, a, na, rb[q])
                     cb, pb = _best_insert(inst, b, nb, ra[p])
-                    new = (max(next((costs[k] for k in ranked if k not in (a, b)), 0), ca, cb), key[1] - costs[a] - costs[b] + ca + cb)
+                    new = (max(longest_but(a, b), ca, cb), key[1] - costs[a] - costs[b] + ca + cb)
                     if new < key and (best is None or new < best[0]):
                         best = (new, ("swap", a, p, b, q, pa, pb))
     if best is None:
         return False
     mv = best[1]
+    a, p, b, q = mv[1:5]
     if mv[0] == "move":
-        _, a, p, b, q = mv
-        i = routes[a].pop(p)
-        routes[b].insert(q, i)
-        touched = (a, b)
+        routes[b].insert(q, routes[a].pop(p))
     else:
-        _, a, p, b, q, pa, pb = mv
-        i, j = routes[a][p], routes[b][q]
-        del routes[a][p]
-        del routes[b][q]
+        pa, pb = mv[5:]
+        i, j = routes[a].pop(p), routes[b].pop(q)
         routes[a].insert(pa, j)
         routes[b].insert(pb, i)
-        touched = (a, b)
-    for k in touched:
+    for k in (a, b):
         _two_opt(inst, k, routes[k])
         costs[k] = inst.cost(k, routes[k])
     return True
