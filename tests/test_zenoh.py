@@ -386,3 +386,57 @@ def test_bench_measures_the_memory_of_every_robot_process():
         for p in robots + [other]:
             p.kill()
             p.wait()
+
+
+def test_a_robot_loop_blocked_in_a_channel_wakes_for_control_and_its_wake_ups_stay_in_its_process(monkeypatch):
+    from node.transport import zenoh_bus
+    from node.transport.zenoh_bus import _Inbox
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    client = make_config("client", connect=[endpoint], connect_timeout_ms=30_000)
+    with zenoh.open(make_config("router", listen=[endpoint])), zenoh.open(client) as a, zenoh.open(client) as b:
+        other = b.declare_subscriber("mrta/t/air/3", zenoh.handlers.FifoChannel(16))  # another robot's
+        monkeypatch.setattr(zenoh_bus, "HISTORY_RETRY_S", 3600.0)  # (no timer wake-up in this part)
+        inbox = _Inbox(a, "mrta/t")
+        inbox.watch(3)
+        real = inbox.channels[3]
+        blocked, woken = threading.Event(), threading.Event()
+
+        class Spy:  # the channel, saying when the loop is about to block in it
+            def recv(self):
+                blocked.set()
+                return real.recv()
+
+            def try_recv(self):
+                return real.try_recv()
+
+        def wake() -> None:
+            blocked.wait(30)
+            inbox.control(("ack", None, None))
+            if not woken.wait(30):  # the control message did not end the wait: a record does
+                a.put("mrta/t/air/3", b"late")
+
+        inbox.channels[3] = Spy()
+        waker = threading.Thread(target=wake)
+        waker.start()
+        assert inbox.wait({3}, 3600.0)
+        woken.set()
+        waker.join()
+        assert list(inbox.items) == [("ack", None, None)] and inbox.held is None  # (not "late")
+        # nothing but the robot's own loop saw that wake-up: a record put after it (on the same
+        # link to the router) is the first thing the other robot receives
+        a.put("mrta/t/air/3", b"record")
+        assert other.recv().payload.to_bytes() == b"record"
+        taken: list = []
+        assert inbox.drain(lambda j, data: taken.append((j, data))) == 1 and taken == [(3, b"record")]
+        inbox.close()
+        inbox.channels[3] = real
+        real.undeclare()
+        other.undeclare()
+
+        monkeypatch.setattr(zenoh_bus, "HISTORY_RETRY_S", 0.05)
+        quiet = _Inbox(a, "mrta/t")
+        quiet.watch(4)
+        assert not quiet.wait({4}, 0.1) and not quiet.ready()  # nothing comes: the timer ends the wait
+        quiet.close()
+        quiet.channels.pop(4).undeclare()

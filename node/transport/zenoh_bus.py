@@ -22,8 +22,10 @@ waiting for it. A robot leaves only when its neighbours have finished and the re
 result, so that no graceful exit can be mistaken for a crash.
 
 Pitfalls honoured (DESIGN.md section 10): no fork after a session exists (children are fresh
-interpreters); every session closed; BLOCK congestion control on radio records; subscriber
-callbacks only enqueue bytes, all work happens in the robot's own loop.
+interpreters, or forked from a server that never opens one); every session closed; BLOCK
+congestion control on radio records; all work happens in the robot's own loop: air records wait
+in FIFO channels that the loop drains (see :class:`_Inbox`), other subscriber callbacks only
+enqueue.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ log = logging.getLogger(__name__)
 AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN = range(9)
 HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 HISTORY_ASKS = 240  # at most this many asks for the same gap
+AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (the loop drains them at least every HISTORY_RETRY_S)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
 
 
@@ -187,33 +190,82 @@ def _wait_start(inbox: "_Inbox", expected: set[str], timeout_s: float, on_item, 
             missing = sorted(expected - present)
             raise StartTimeout(f"gave up after {timeout_s:.0f} s waiting for {len(missing)} participants: "
                                f"{', '.join(m.rsplit('/alive/', 1)[1] for m in missing[:8])}")
-        inbox.missing = set()
-        inbox.wake.clear()
-        if not inbox.items:
-            inbox.wake.wait(left)
+        inbox.wait_control(left)
 
 
 class _Inbox:
-    """What subscriber callbacks hand to the robot's loop.
+    """What arrives for the robot's loop, and how the loop waits for it.
 
-    Callbacks only append; the loop is woken when the last neighbour it is waiting for has
-    been heard from (or on any control message), not on every record: on a small machine
-    each needless wake-up of 25 processes costs more than the protocol itself.
+    Air records wait in one Zenoh FIFO channel per watched neighbour, filled by Zenoh's own
+    threads without running any Python: the loop takes them (:meth:`drain`) and, when it must
+    wait for a neighbour, blocks in that neighbour's channel (:meth:`wait`). A Python callback
+    per record cost more than the record's work with 25-100 robot processes on 2 cores: each
+    took the GIL on Zenoh's thread, often while the loop held it (measured with ``mrta bench``;
+    see docs/performance.md).
+
+    Everything else (liveliness, acks, history replies, poses, plans, grants) is rare and comes
+    through Python callbacks into ``items`` (:meth:`control`). Each wakes the loop wherever it
+    waits: the Event, or an empty sample put into the channel the loop is blocked in, from
+    inside this process only (``Locality.SESSION_LOCAL``: it never reaches the router, the
+    recorder or another robot). A timer thread does the same every ``HISTORY_RETRY_S`` while
+    the loop is blocked, for its timeouts (and so that Ctrl-C is seen).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, session=None, prefix: str = "") -> None:
         self.items: deque = deque()
-        self.missing: set[int] = set()
         self.wake = threading.Event()
         self.plans_wake = False
+        self.session, self.prefix = session, prefix
+        self.channels: dict = {}  # neighbour -> its air subscriber (a FIFO channel)
+        self.blocked: int | None = None  # the neighbour whose channel the loop is blocked in
+        self.held: tuple[int, bytes] | None = None  # the record that ended the last wait
+        self._stop = threading.Event()
+        self._timer: threading.Thread | None = None
 
-    def air(self, j: int, data: bytes) -> None:
-        self.items.append((AIR, j, data))
-        m = self.missing
-        if j in m:
-            m.discard(j)
-            if not m:
-                self.wake.set()
+    # --- air records ----------------------------------------------------------------------
+    def watch(self, j: int) -> None:
+        self.channels[j] = self.session.declare_subscriber(f"{self.prefix}/air/{j}",
+                                                           zenoh.handlers.FifoChannel(AIR_BACKLOG))
+
+    def unwatch(self, j: int, take) -> None:
+        """Stop receiving ``j``'s records; those already in its channel go to ``take`` first."""
+        self._drain_one(j, self.channels[j], take)
+        self.channels.pop(j).undeclare()
+
+    def drain(self, take) -> int:
+        """Every record waiting in the channels, to ``take(j, data)``: each neighbour's in the
+        order it published them (the shim does not depend on the order across neighbours).
+        Returns how many."""
+        n = 0
+        if self.held is not None:
+            j, data = self.held
+            self.held = None
+            take(j, data)
+            n = 1
+        for j, sub in self.channels.items():
+            n += self._drain_one(j, sub, take)
+        return n
+
+    def _drain_one(self, j: int, sub, take) -> int:
+        recv, n = sub.try_recv, 0
+        while True:
+            sample = recv()
+            if sample is None:
+                return n
+            data = sample.payload.to_bytes()
+            if data:  # (empty: a wake-up from this process)
+                take(j, data)
+                n += 1
+
+    def ready(self) -> bool:
+        """Is anything waiting to be taken (a control message, or the record that ended a wait)?"""
+        return bool(self.items) or self.held is not None
+
+    # --- waking ---------------------------------------------------------------------------
+    def control(self, item: tuple) -> None:
+        self.items.append(item)
+        self.wake.set()
+        self._poke(self.blocked)
 
     def plan(self, j: int, data: bytes) -> None:
         """Mobility: a robot's plan. Wakes the loop only once this robot is done and waits for
@@ -221,18 +273,53 @@ class _Inbox:
         self.items.append((PLAN, j, data))
         if self.plans_wake:
             self.wake.set()
+            self._poke(self.blocked)
 
-    def control(self, item: tuple) -> None:
-        self.items.append(item)
-        self.wake.set()
+    def _poke(self, j: int | None) -> None:
+        if j is not None and j in self.channels:
+            self.session.put(f"{self.prefix}/air/{j}", b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
-    def wait(self, missing: set[int], timeout_s: float) -> bool:
-        """Sleep until every neighbour in ``missing`` sent something; False on timeout."""
-        self.missing = missing
+    def _tick(self) -> None:
+        while not self._stop.wait(HISTORY_RETRY_S):
+            self._poke(self.blocked)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._timer is not None:
+            self._timer.join()
+
+    # --- waiting --------------------------------------------------------------------------
+    def wait_control(self, timeout_s: float) -> bool:
+        """Sleep until a control message arrives; False on timeout."""
         self.wake.clear()
         if self.items:  # arrived between the last drain and now
             return True
         return self.wake.wait(timeout_s)
+
+    def wait(self, missing: set[int], timeout_s: float) -> bool:
+        """Sleep until a record of a neighbour in ``missing`` or a control message arrives
+        (True), or ``timeout_s`` passed (False). Blocks in one of their channels: the loop
+        needs every one of them, so which arrives first does not matter."""
+        j = next((k for k in sorted(missing) if k in self.channels), None)
+        if j is None:
+            return self.wait_control(timeout_s)
+        if self._timer is None:
+            self._timer = threading.Thread(target=self._tick, name="inbox-timer", daemon=True)
+            self._timer.start()
+        deadline = time.monotonic() + timeout_s
+        sub = self.channels[j]
+        self.blocked = j  # (before looking at items: a control message after this pokes)
+        try:
+            while not self.items:
+                data = sub.recv().payload.to_bytes()
+                if data:
+                    self.held = (j, data)
+                    return True
+                if time.monotonic() >= deadline:
+                    return bool(self.items)
+            return True
+        finally:
+            self.blocked = None
 
 
 def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout_s: float):
@@ -247,7 +334,9 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     recorder = _alive_key(prefix, "recorder")
     seen_recorder = False
     deadline = time.monotonic() + timeout_s
+    take = lambda j, data: handle((AIR, j, data))  # noqa: E731  (records meanwhile: kept)
     while time.monotonic() < deadline:
+        inbox.drain(take)
         while inbox.items:
             kind, a, b = inbox.items.popleft()
             if kind in (ALIVE, GONE) and _robot_of(a) is not None:
@@ -258,9 +347,7 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
                 handle((kind, a, b))
         if seen_recorder:
             break
-        inbox.wake.clear()
-        if not inbox.items:
-            inbox.wake.wait(max(0.0, min(1.0, deadline - time.monotonic())))
+        inbox.wait_control(max(0.0, min(1.0, deadline - time.monotonic())))
     if not seen_recorder:
         raise StartTimeout(f"no recorder on the bus within {timeout_s:.0f} s: nothing to rejoin")
     # (tests: $MRTA_TEST_REJOIN_UNSEEN lists robots to take as missing from the history, which a
@@ -277,6 +364,7 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     grants: dict[int, int] = {}
     deadline = time.monotonic() + timeout_s
     while waiting - set(grants) and time.monotonic() < deadline:
+        inbox.drain(take)
         while inbox.items:
             kind, a, b = inbox.items.popleft()
             if kind == GRANT:
@@ -296,9 +384,7 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
                 grants.pop(_robot_of(a), None)
             elif kind != ALIVE:
                 handle((kind, a, b))
-        inbox.wake.clear()
-        if not inbox.items:
-            inbox.wake.wait(max(0.0, min(1.0, deadline - time.monotonic())))
+        inbox.wait_control(max(0.0, min(1.0, deadline - time.monotonic())))
     for j in waiting - set(grants):
         log.warning("robot %d: neighbour %d did not take it back within %.0f s; not waiting for it", node, j, timeout_s)
     if not grants:
@@ -323,6 +409,29 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     return token, latest, subs
 
 
+# One Tokio worker thread for all of Zenoh's runtimes in a robot process (instead of 9 threads):
+# a robot's traffic is one record out and a few in per tick, and with 25-100 robot processes on
+# 2 cores every hand-over between Zenoh's threads was a context switch (docs/performance.md).
+# A ZENOH_RUNTIME set by the user wins.
+ROBOT_RUNTIME = "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), " \
+                "net: (handover: app))"
+
+
+def _lean_process(realtime: bool) -> None:
+    """Settings for a robot process, made before its Zenoh session (and Zenoh's threads) exist.
+
+    Unless paced to the wall clock, it is also scheduled as a batch job (Linux ``SCHED_BATCH``,
+    inherited by the threads it starts): a thread it wakes (Zenoh's, to send a record) no longer
+    preempts it, so it finishes its tick first. Measured with ``mrta bench``: 8 % more ticks
+    per second at 25 robots. A paced robot keeps the default: it must wake on time."""
+    os.environ.setdefault("ZENOH_RUNTIME", ROBOT_RUNTIME)
+    if not realtime and hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except OSError:  # (not allowed here: the default scheduling is correct, only slower)
+            pass
+
+
 def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
               start_timeout_s: float = 120.0, stall_timeout_s: float = 120.0,
               realtime: bool = False, arrive_m: float = 1.0, rejoin: bool = False) -> int:
@@ -336,22 +445,19 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
     the robot stays until it has reached every task of its queue."""
     robot = Robot(scenario, node)
     prefix = f"mrta/{run_id}"
-    inbox = _Inbox()
-    items = inbox.items
+    _lean_process(realtime)
     with open_session(conf) as session:
-        # indirect=False: the callback (an append, never blocking, never calling Zenoh) runs on
-        # Zenoh's receiving thread instead of waking one extra Python thread per subscriber.
-        def air_sub(j: int):
-            return session.declare_subscriber(
-                f"{prefix}/air/{j}",
-                zenoh.handlers.Callback(lambda s, j=j: inbox.air(j, s.payload.to_bytes()), indirect=False))
-
+        inbox = _Inbox(session, prefix)
+        items = inbox.items
         # fixed radios: the interference neighbours, for the whole run; moving radios: the robots
         # the shim watches, declared and undeclared as they come and go (see follow_subs), and
         # every robot's plan (one message a round)
-        air_subs = {j: air_sub(j) for j in (robot.neighbours if not robot.mobile else ())}
+        for j in robot.neighbours if not robot.mobile else ():
+            inbox.watch(j)
         subs = []
         if robot.mobile:
+            # indirect=False: the callback (an append, never blocking) runs on Zenoh's receiving
+            # thread instead of waking one extra Python thread per plan
             subs.append(session.declare_subscriber(
                 f"{prefix}/plan/*",
                 zenoh.handlers.Callback(lambda s: inbox.plan(key_robot(str(s.key_expr)), s.payload.to_bytes()),
@@ -398,11 +504,11 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 return
             shim.watch_changed = False
             watched = shim.watched
-            for j in [j for j in air_subs if j not in watched]:
-                air_subs.pop(j).undeclare()
+            for j in [j for j in inbox.channels if j not in watched]:
+                inbox.unwatch(j, robot.receive_air)
             for j in watched:
-                if j not in air_subs:
-                    air_subs[j] = air_sub(j)
+                if j not in inbox.channels:
+                    inbox.watch(j)
 
         if robot.mobile:
             follow_subs()  # whom it watches from the start, subscribed before the start barrier
@@ -520,7 +626,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 log.error("robot %d: %s; stopping at tick %d", node, LAUNCHER_GONE, shim.tick)
                 code = 6
                 break
-            if not items and not shim.pace_pending:
+            took = inbox.drain(robot.receive_air)  # every record already here, before waiting
+            if not took and not items and not shim.pace_pending:
                 if robot.done:
                     missing = {j for j in robot.neighbours if not shim.finished(j)}
                     inbox.plans_wake = robot.mobile  # (mobility: "finished" comes in a plan)
@@ -535,7 +642,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                         and waited < stall_timeout_s:
                     waited += HISTORY_RETRY_S  # the history query found no queryable yet: ask again
                     ask_history({j: shim.cover[j] for j in missing if j in shim.cover} if silent else None)
-                if not items and not inbox.wait(missing, max(0.0, stall_timeout_s - waited)):
+                if not inbox.ready() and not inbox.wait(missing, max(0.0, stall_timeout_s - waited)):
                     if robot.hold_result:
                         log.error("robot %d: no pose for %.0f s with %d tasks left to drive; giving up",
                                   node, stall_timeout_s, len(real.queue))
@@ -548,13 +655,18 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                               node, stall_timeout_s, shim.tick, sorted(missing))
                     code = 4
                     break
+            inbox.drain(robot.receive_air)  # (the record that ended the wait, and any since)
             while items:  # take everything already queued before stepping again
-                handle(items.popleft())
+                item = items.popleft()
+                if item[0] == GONE:  # a neighbour's records published before its token went first
+                    inbox.drain(robot.receive_air)
+                handle(item)
             if robot.shim.gaps:
                 ask_history()
         gc.enable()
+        inbox.close()
         token.undeclare()
-        for s in subs + list(air_subs.values()):
+        for s in subs + list(inbox.channels.values()):
             s.undeclare()
     log.info("robot %d: %s at tick %d of %d; exit code %d", node, "finished" if robot.done else "stopped",
              robot.shim.tick, robot.shim.end_tick, code)
