@@ -11,6 +11,8 @@ from pathlib import Path
 from .launcher import RunOptions, launch
 from .scenario import Scenario
 
+SAMPLE_S = 1.0  # how often RobotMemory reads the robot processes' memory
+
 
 def _kb(path: str) -> dict[str, int]:
     """The ``Name:  value kB`` lines of a /proc file (meminfo, smaps_rollup) as numbers."""
@@ -31,7 +33,8 @@ class RobotMemory:
     """The memory of this process's robot children while a run goes (Linux ``/proc``): each robot
     process's largest resident, proportional (PSS: shared pages split among their users) and
     private set, its threads, and how far the machine's memory in use rose. A sampler every
-    0.25 s: a measurement, not a synchronisation."""
+    ``SAMPLE_S``: a measurement, not a synchronisation. (Every 0.25 s, reading ``smaps_rollup``
+    of 100 robot processes took 4 % of a 2-core machine, which the tick rate paid.)"""
 
     def __init__(self) -> None:
         self.ok = os.path.exists("/proc/self/smaps_rollup")
@@ -79,7 +82,7 @@ class RobotMemory:
         self.rise_kb = max(self.rise_kb, _machine_used_kb() - self._base)
 
     def _run(self) -> None:
-        while not self._stop.wait(0.25):
+        while not self._stop.wait(SAMPLE_S):
             self._sample()
 
     def figures(self) -> dict:
