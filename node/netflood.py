@@ -99,6 +99,9 @@ class RoundStats:
 
 class Netflood:
     asynchronous = True
+    # a silent tick while listening only clears the channel-busy flag (on_channel) and
+    # on_reception ignores it: the shim may take silent stretches at once (RadioShim._silent_stretch)
+    quiet_listening = True
 
     def __init__(self, node: int, n_nodes: int, cfg: NetfloodConfig, app: FloodApp, rng: random.Random):
         self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng

@@ -90,6 +90,9 @@ class RadioShim:
         self.pace: Callable[[int], None] | None = None  # realtime: hold each tick until its wall time
         self.pace_pending = False  # step() returned to let the transport publish before pacing
         self.asynchronous = getattr(protocol, "asynchronous", False)  # CSMA: frames span ticks
+        # (asynchronous: silent ticks while listening change nothing but on_channel(tick, False),
+        # so the shim may take a stretch of them at once; False: tick by tick, as a check)
+        self.quiet_listening = getattr(protocol, "quiet_listening", False)
         if self.asynchronous:
             self._rx = AsyncReceiver(model, seed, node, pos)
             self._frames: dict[int, list] = {j: [] for j in neighbours}  # neighbour -> AirFrames on air
@@ -309,6 +312,24 @@ class RadioShim:
                 return
             t = end
 
+    def _silent_stretch(self, t: int, quiet_until: int) -> int:
+        """Asynchronous listening with nothing on the air from tick ``t``: take every tick up to
+        the first in which a frame may start (one held, or beyond what a neighbour's records
+        cover) at once, as many silent ticks. Returns how many (0: let the tick-by-tick path
+        take ``t``). The protocol promised (``quiet_listening``) that a silent tick changes
+        nothing but ``on_channel(tick, False)``, so one call for the stretch's last tick stands
+        for all of them; the receiver, unlocked, stays as it is, and silence is not logged."""
+        cover = self.cover
+        end = min([quiet_until] + [cover[j] for j in self.live])
+        if end <= t + 1 or self.bucket_of(end - 1) != self.bucket_of(t):
+            return 0
+        n = end - t
+        s = self._bucket(t)
+        s.radio_on_us += self.tick_us * n
+        s.silence += n
+        self.protocol.on_channel(end - 1, False)
+        return n
+
     # --- the loop ----------------------------------------------------------------------------
     def step(self) -> bool:
         """Advance as far as the records at hand allow; True if anything happened."""
@@ -369,10 +390,23 @@ class RadioShim:
                                 return progressed
                 if self.asynchronous:
                     active = []
+                    quiet_until = self._until  # (no frame held starts before this)
                     for frames in self._frames.values():
                         while frames and frames[0].end <= t:
                             frames.pop(0)
-                        active.extend(f for f in frames if f.start <= t)
+                        for f in frames:  # (each sender's frames in the order they start)
+                            if f.start > t:
+                                quiet_until = min(quiet_until, f.start)
+                                break
+                            active.append(f)
+                    if not active and self.quiet_listening and self._rx.lock is None:
+                        n = self._silent_stretch(t, quiet_until)
+                        if n:
+                            self.tick = t + n
+                            if self.tick >= self._until:
+                                self._act = None
+                            progressed = True
+                            continue
                     out = self._rx.step(t, active)
                     self.protocol.on_channel(t, self._rx.busy(active, self.cca_threshold_dbm))
                 else:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import random
+
+import pytest
 from dataclasses import replace
 
 from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
@@ -242,3 +244,33 @@ def test_the_progress_of_an_asynchronous_allocation_never_counts_past_its_tasks(
     last_on = max(r["start_tick"] + r["ticks_active"] for r in s["per_round"] if r["ticks_active"]) * s["tick_us"] / 1e6
     assert last_on < s["emulated_s"] / 2  # the radios were done long before max_rounds ...
     assert s["virtual_s"] == round(max(last_on, s["makespan_s"]), 6)  # ... the robots' driving counts too
+
+
+@pytest.mark.parametrize("name, radio, overrides", [
+    ("paper-static.toml", "", dict(strategy="dbta", tasks=40, protocol="netflood", seed=4)),
+    ("demo.toml", "", dict(protocol="netflood", seed=2)),
+    ("demo.toml", 'model = "logdistance"\nshadowing_sigma_db = 4.0\nloss_prob = 0.1',
+     dict(protocol="netflood", seed=9, robots=16)),
+])
+def test_silent_stretches_taken_at_once_change_nothing(tmp_path, monkeypatch, name, radio, overrides):
+    """The shim takes a netflood robot's silent listening ticks in stretches (quiet_listening);
+    every message published and every robot's result equal those of tick-by-tick listening."""
+    from pathlib import Path
+
+    from node.scenario import load
+    from node.transport import inproc
+
+    text = (Path(__file__).resolve().parent.parent / "scenarios" / name).read_text()
+    path = tmp_path / name
+    path.write_text(text.replace('model = "udg"', radio) if radio else text)
+    sc = load(path).with_overrides(**overrides)
+
+    def run() -> list:
+        out: list = []
+        robots = inproc.run(sc, sink=lambda topic, node, data: out.append((topic, node, data)))
+        return out + [r.result() for r in robots]
+
+    stretched = run()
+    monkeypatch.setattr(Netflood, "quiet_listening", False)
+    assert run() == stretched
+    assert sum(1 for m in stretched if isinstance(m, tuple) and m[0] == "rx") > 0
