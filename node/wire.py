@@ -86,6 +86,9 @@ def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
             raise Malformed("TX record without a valid frame")
     elif frame is not None:
         raise Malformed("frame on a non-TX record")
+    if type(x) is float and type(y) is float and type(p) is float:  # (what robots send: one check)
+        if -1e7 <= x <= 1e7 and -1e7 <= y <= 1e7 and -100.0 <= p <= 100.0:  # (False for nan)
+            return AirRecord(node, tick, horizon, action, frame, x, y, p)
     if not (_num(x) and _num(y) and _num(p)):
         raise Malformed("position and power must be numbers")
     if abs(x) > 1e7 or abs(y) > 1e7 or not -100.0 <= p <= 100.0:

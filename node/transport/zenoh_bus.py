@@ -655,7 +655,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                               node, stall_timeout_s, shim.tick, sorted(missing))
                     code = 4
                     break
-            inbox.drain(robot.receive_air)  # (the record that ended the wait, and any since)
+                inbox.drain(robot.receive_air)  # (the record that ended the wait, and any since)
             while items:  # take everything already queued before stepping again
                 item = items.popleft()
                 if item[0] == GONE:  # a neighbour's records published before its token went first
