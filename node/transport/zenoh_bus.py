@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN = range(9)
 HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 HISTORY_ASKS = 240  # at most this many asks for the same gap
-AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (the loop drains them at least every HISTORY_RETRY_S)
+AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (a neighbour cannot run far ahead of a robot it waits for)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
 
 
@@ -409,10 +409,10 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     return token, latest, subs
 
 
-# One Tokio worker thread for all of Zenoh's runtimes in a robot process (instead of 9 threads):
-# a robot's traffic is one record out and a few in per tick, and with 25-100 robot processes on
-# 2 cores every hand-over between Zenoh's threads was a context switch (docs/performance.md).
-# A ZENOH_RUNTIME set by the user wins.
+# One Tokio worker thread for all of Zenoh's runtimes in a robot process (7 threads in all
+# instead of 10): a robot's traffic is one record out and a few in per tick, and with 25-100
+# robot processes on 2 cores every hand-over between Zenoh's threads was a context switch
+# (docs/performance.md). A ZENOH_RUNTIME set by the user wins.
 ROBOT_RUNTIME = "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), " \
                 "net: (handover: app))"
 
