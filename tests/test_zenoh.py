@@ -429,6 +429,16 @@ def test_a_robot_loop_blocked_in_a_channel_wakes_for_control_and_its_wake_ups_st
         assert other.recv().payload.to_bytes() == b"record"
         taken: list = []
         assert inbox.drain(lambda j, data: taken.append((j, data))) == 1 and taken == [(3, b"record")]
+        # an empty record from the bus is not a wake-up: it is taken (and a robot counts it malformed)
+        inbox.items.clear()
+        b.put("mrta/t/air/3", b"")
+        b.put("mrta/t/air/3", b"after")
+        assert inbox.wait({3}, 3600.0) and inbox.held == (3, b"")
+        assert inbox.drain(lambda j, data: taken.append((j, data))) >= 1 and taken[1] == (3, b"")
+        while len(taken) < 3:  # ("after" may not be in yet: the wait returns it)
+            assert inbox.wait({3}, 3600.0)
+            inbox.drain(lambda j, data: taken.append((j, data)))
+        assert taken[1:] == [(3, b""), (3, b"after")]
         inbox.close()
         inbox.channels[3] = real
         real.undeclare()

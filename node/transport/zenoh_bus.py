@@ -55,6 +55,7 @@ log = logging.getLogger(__name__)
 AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN = range(9)
 HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 HISTORY_ASKS = 240  # at most this many asks for the same gap
+WAKE = b"wake"  # the attachment of a wake-up put into a robot's own channel
 AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (a neighbour cannot run far ahead of a robot it waits for)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
 
@@ -205,8 +206,8 @@ class _Inbox:
 
     Everything else (liveliness, acks, history replies, poses, plans, grants) is rare and comes
     through Python callbacks into ``items`` (:meth:`control`). Each wakes the loop wherever it
-    waits: the Event, or an empty sample put into the channel the loop is blocked in, from
-    inside this process only (``Locality.SESSION_LOCAL``: it never reaches the router, the
+    waits: the Event, or an empty sample (with the attachment ``WAKE``) put into the channel the
+    loop is blocked in, from inside this process only (``Locality.SESSION_LOCAL``: it never reaches the router, the
     recorder or another robot). A timer thread does the same every ``HISTORY_RETRY_S`` while
     the loop is blocked, for its timeouts (and so that Ctrl-C is seen).
     """
@@ -221,6 +222,8 @@ class _Inbox:
         self.held: tuple[int, bytes] | None = None  # the record that ended the last wait
         self._stop = threading.Event()
         self._timer: threading.Thread | None = None
+        self._poking = threading.Lock()
+        self._closed = False
 
     # --- air records ----------------------------------------------------------------------
     def watch(self, j: int) -> None:
@@ -253,7 +256,7 @@ class _Inbox:
             if sample is None:
                 return n
             data = sample.payload.to_bytes()
-            if data:  # (empty: a wake-up from this process)
+            if data or sample.attachment is None:  # (empty with an attachment: a wake-up, see _poke)
                 take(j, data)
                 n += 1
 
@@ -276,17 +279,28 @@ class _Inbox:
             self._poke(self.blocked)
 
     def _poke(self, j: int | None) -> None:
-        if j is not None and j in self.channels:
-            self.session.put(f"{self.prefix}/air/{j}", b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        """Wake the loop blocked in ``j``'s channel: an empty sample with an attachment (an empty
+        record from the bus has none: it is taken, and counted as malformed). The loop may wake
+        before the put returns, and go on to close the session: a put still under way then
+        made closing fail ("Already borrowed"), so puts and :meth:`close` take turns."""
+        if j is None:
+            return
+        with self._poking:
+            if not self._closed and j in self.channels:
+                self.session.put(f"{self.prefix}/air/{j}", b"", attachment=WAKE,
+                                 allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def _tick(self) -> None:
         while not self._stop.wait(HISTORY_RETRY_S):
             self._poke(self.blocked)
 
     def close(self) -> None:
+        """No wake-up is put from here on (call before the session closes)."""
         self._stop.set()
         if self._timer is not None:
             self._timer.join()
+        with self._poking:
+            self._closed = True
 
     # --- waiting --------------------------------------------------------------------------
     def wait_control(self, timeout_s: float) -> bool:
@@ -311,8 +325,9 @@ class _Inbox:
         self.blocked = j  # (before looking at items: a control message after this pokes)
         try:
             while not self.items:
-                data = sub.recv().payload.to_bytes()
-                if data:
+                sample = sub.recv()
+                data = sample.payload.to_bytes()
+                if data or sample.attachment is None:
                     self.held = (j, data)
                     return True
                 if time.monotonic() >= deadline:
