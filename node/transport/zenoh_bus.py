@@ -207,9 +207,9 @@ class _Inbox:
     Everything else (liveliness, acks, history replies, poses, plans, grants) is rare and comes
     through Python callbacks into ``items`` (:meth:`control`). Each wakes the loop wherever it
     waits: the Event, or an empty sample (with the attachment ``WAKE``) put into the channel the
-    loop is blocked in, from inside this process only (``Locality.SESSION_LOCAL``: it never reaches the router, the
-    recorder or another robot). A timer thread does the same every ``HISTORY_RETRY_S`` while
-    the loop is blocked, for its timeouts (and so that Ctrl-C is seen).
+    loop is blocked in, from inside this process only (``Locality.SESSION_LOCAL``: it never
+    reaches the router, the recorder or another robot). A timer thread does the same every
+    ``HISTORY_RETRY_S`` while the loop is blocked, for its timeouts (and so that Ctrl-C is seen).
     """
 
     def __init__(self, session=None, prefix: str = "") -> None:
