@@ -249,14 +249,20 @@ class _Inbox:
             n += self._drain_one(j, sub, take)
         return n
 
+    @staticmethod
+    def _record(sample) -> bytes | None:
+        """A sample's record, or None for a wake-up (empty, with an attachment: see _poke)."""
+        data = sample.payload.to_bytes()
+        return data if data or sample.attachment is None else None
+
     def _drain_one(self, j: int, sub, take) -> int:
         recv, n = sub.try_recv, 0
         while True:
             sample = recv()
             if sample is None:
                 return n
-            data = sample.payload.to_bytes()
-            if data or sample.attachment is None:  # (empty with an attachment: a wake-up, see _poke)
+            data = self._record(sample)
+            if data is not None:
                 take(j, data)
                 n += 1
 
@@ -325,9 +331,8 @@ class _Inbox:
         self.blocked = j  # (before looking at items: a control message after this pokes)
         try:
             while not self.items:
-                sample = sub.recv()
-                data = sample.payload.to_bytes()
-                if data or sample.attachment is None:
+                data = self._record(sub.recv())
+                if data is not None:
                     self.held = (j, data)
                     return True
                 if time.monotonic() >= deadline:
