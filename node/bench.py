@@ -96,15 +96,38 @@ class RobotMemory:
                 "machine_rise_mb": round(self.rise_kb / 1024)}
 
 
+def _children_cpu_s() -> float:
+    """User + system CPU of this process's descendants that have ended and been waited for
+    (the fork server's robots count once the server itself has been waited for)."""
+    import resource
+
+    u = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return u.ru_utime + u.ru_stime
+
+
+def _cpu_per_robot_tick(summary: dict, n: int, launcher_s: float, children_s: float) -> dict:
+    """Where a zenoh run's CPU went, in microseconds per robot-tick (start-up included). The
+    robots' own figure comes from the fork server (``timing.robot_cpu_s``); the recorder's is
+    what the other children took (with the fork server's own)."""
+    ticks = summary["active_ticks"] * n
+    if not ticks:
+        return {}
+    robots = summary["timing"].get("robot_cpu_s")
+    per = lambda s: round(1e6 * s / ticks, 1)  # noqa: E731
+    return {"robot_cpu_us_per_robot_tick": per(robots) if robots is not None else None,
+            "launcher_cpu_us_per_robot_tick": per(launcher_s),
+            "recorder_cpu_us_per_robot_tick": per(children_s - robots) if robots is not None else None}
+
+
 def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path) -> list[dict]:
     rows = []
     for transport in transports:
-        runs, mem, launcher = [], [], []
+        runs, mem, launcher, per_tick = [], [], [], []
         for i in range(repeat):
-            cpu = time.process_time()
+            cpu, kids = time.process_time(), _children_cpu_s()
             with RobotMemory() as m:
                 s = launch(scenario, RunOptions(out=out / f"{transport}-{i}", transport=transport))
-            cpu = time.process_time() - cpu
+            cpu, kids = time.process_time() - cpu, _children_cpu_s() - kids
             if s["dead"]:
                 raise RuntimeError(f"bench run {transport}-{i} lost robots {s['dead']}")
             runs.append(s)
@@ -114,6 +137,8 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
             delivered = sum(s.get("messages_received", {}).values())
             if transport == "zenoh" and delivered:
                 launcher.append((cpu, 1e6 * cpu / delivered))
+            if transport == "zenoh":
+                per_tick.append(_cpu_per_robot_tick(s, scenario.n, cpu, kids))
         med = lambda xs: statistics.median(xs) if xs else None  # noqa: E731
         startup = [r["timing"]["startup_s"] for r in runs if r["timing"]["startup_s"] is not None]
         rows.append({
@@ -133,6 +158,11 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
                                            if r.get("messages_per_robot_tick") is not None]),
             "launcher_cpu_s": med([c for c, _ in launcher]),
             "launcher_cpu_us_per_message": med([u for _, u in launcher]),
+            # CPU per robot-tick (one robot's share of an active tick), whole runs: robot
+            # processes, this process (launcher and router), the recorder and the fork server
+            **{k: med([c[k] for c in per_tick if c.get(k) is not None])
+               for k in ("robot_cpu_us_per_robot_tick", "launcher_cpu_us_per_robot_tick",
+                         "recorder_cpu_us_per_robot_tick")},
             # per robot process (zenoh): resident, proportional, private MB; threads; the machine's rise
             **{k: med([m[k] for m in mem if k in m]) for k in ("robot_rss_mb", "robot_pss_mb", "robot_private_mb",
                                                                "robot_threads", "machine_rise_mb")},

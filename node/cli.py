@@ -635,7 +635,8 @@ def bench(
               "start-up s (median)",
               "virtual s", "wall per virtual s", "messages per robot per active tick",
               "robot MB: resident / private (median)", "machine MB in use (rise)",
-              "launcher+router CPU us per message"]:
+              "launcher+router CPU us per message",
+              "CPU us per robot-tick: robots / launcher+router / recorder"]:
         table.add_column(h, justify="right")
     for r in rows:
         table.add_row(r["transport"], f"{r['active_ticks_per_s']:.0f}",
@@ -645,7 +646,10 @@ def bench(
                       f"{r['messages_per_robot_tick']:.2f}" if r["messages_per_robot_tick"] is not None else "-",
                       f"{r['robot_rss_mb']:.1f} / {r['robot_private_mb']:.1f}" if r["robot_rss_mb"] is not None else "-",
                       f"{r['machine_rise_mb']:.0f}" if r["machine_rise_mb"] is not None else "-",
-                      f"{r['launcher_cpu_us_per_message']:.1f}" if r["launcher_cpu_us_per_message"] is not None else "-")
+                      f"{r['launcher_cpu_us_per_message']:.1f}" if r["launcher_cpu_us_per_message"] is not None else "-",
+                      " / ".join(f"{r[k]:.0f}" if r[k] is not None else "-" for k in (
+                          "robot_cpu_us_per_robot_tick", "launcher_cpu_us_per_robot_tick",
+                          "recorder_cpu_us_per_robot_tick")))
     Console().print(table)
     if as_json:
         print(json.dumps(rows, indent=2))

@@ -107,14 +107,16 @@ def serve() -> int:
     def reap() -> None:
         while children:
             try:
-                pid, status = os.waitpid(-1, os.WNOHANG)
+                pid, status, use = os.wait4(-1, os.WNOHANG)
             except ChildProcessError:
                 children.clear()
                 return
             if pid == 0:
                 return
             children.discard(pid)
-            say({"exit": pid, "code": os.waitstatus_to_exitcode(status)})
+            # (its CPU time, for mrta bench: what a robot process cost, start-up included)
+            say({"exit": pid, "code": os.waitstatus_to_exitcode(status),
+                 "cpu_s": round(use.ru_utime + use.ru_stime, 6)})
 
     while open_input or children:
         ready, _, _ = select.select([rfd] + ([stdin_fd] if open_input else []), [], [])
@@ -153,6 +155,7 @@ class Forked:
     def __init__(self, server: "ForkServer", pid: int):
         self._server, self.pid = server, pid
         self.returncode: int | None = None
+        self.cpu_s: float | None = None  # user + system CPU seconds, once it has ended
 
     def poll(self) -> int | None:
         return self.returncode
@@ -186,7 +189,7 @@ class ForkServer:
         self.cond = threading.Condition()
         self._replies: list[dict] = []
         self._children: dict[int, Forked] = {}
-        self._exits: dict[int, int] = {}
+        self._exits: dict[int, tuple[int, float | None]] = {}
         self._reader = threading.Thread(target=self._read, name="forkserver", daemon=True)
         self._reader.start()
 
@@ -200,9 +203,9 @@ class ForkServer:
                 if "exit" in msg:
                     child = self._children.get(msg["exit"])
                     if child is not None:
-                        child.returncode = msg["code"]
+                        child.returncode, child.cpu_s = msg["code"], msg.get("cpu_s")
                     else:
-                        self._exits[msg["exit"]] = msg["code"]
+                        self._exits[msg["exit"]] = (msg["code"], msg.get("cpu_s"))
                 else:
                     self._replies.append(msg)
                 self.cond.notify_all()
@@ -225,7 +228,7 @@ class ForkServer:
                 raise RuntimeError(msg.get("error", "the fork server refused"))
             child = self._children[msg["pid"]] = Forked(self, msg["pid"])
             if msg["pid"] in self._exits:  # (ended before its pid was read)
-                child.returncode = self._exits.pop(msg["pid"])
+                child.returncode, child.cpu_s = self._exits.pop(msg["pid"])
             return child
 
     def close(self) -> None:
@@ -239,6 +242,13 @@ class ForkServer:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        self._reader.join(timeout=5)  # (every exit it reported is taken)
+
+    def cpu_s(self) -> float | None:
+        """User + system CPU seconds of every child that has ended (None if none has said)."""
+        with self.cond:
+            got = [c.cpu_s for c in self._children.values() if c.cpu_s is not None]
+        return round(sum(got), 3) if got else None
 
 
 if __name__ == "__main__":

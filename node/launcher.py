@@ -369,6 +369,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     procs: dict[int, subprocess.Popen | Forked] = {}
     forks: ForkServer | None = None
+    robot_cpu_s: float | None = None
     restarted: dict[int, int] = {}  # robot -> exit code of its killed process
     recorder: subprocess.Popen | None = None
     files = []
@@ -502,6 +503,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     p.wait()
             if forks is not None:
                 forks.close()
+                robot_cpu_s = forks.cpu_s()
             for f in files:
                 f.close()
             for s in subs:
@@ -518,4 +520,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                                  "restarted": {str(k): {"killed_exit_code": c} for k, c in sorted(restarted.items())},
                                  "recorder_exit_code": recorder.returncode if recorder else None})
     s["timing"] = _timing(round_walls, t0, s)
+    # user + system CPU of the robot processes, start-up included (known when they were forked
+    # from the fork server)
+    s["timing"]["robot_cpu_s"] = robot_cpu_s
     return s

@@ -24,6 +24,7 @@ def test_a_forked_child_reports_its_exit_code_and_its_output_goes_to_its_log(tmp
         bad = server.spawn(["node", "--id", "x", str(REPO / "scenarios" / "line.toml")], tmp_path / "bad.log")
         assert bad.pid > 0 and bad.wait(timeout=60) == 2 and bad.poll() == 2
         assert "--id: expected an integer, got 'x'" in (tmp_path / "bad.log").read_text()
+        assert bad.cpu_s is not None and bad.cpu_s > 0  # (what it ran: argument parsing, from wait4)
     finally:
         server.close()
     assert server.proc.returncode == 0  # it ended once its input closed and its children had
@@ -53,11 +54,14 @@ def test_a_forked_robot_runs_is_measured_as_a_robot_and_can_be_killed(tmp_path):
         f = m.figures()
         assert f["robot_processes"] == 1 and 1 < f["robot_private_mb"] <= f["robot_rss_mb"], f
         robot.send_signal(signal.SIGKILL)
+        assert robot.cpu_s is None  # (known once it has ended)
         assert robot.wait(timeout=60) == -signal.SIGKILL
+        assert robot.cpu_s > 0  # a killed child's CPU is reported too
     finally:
         server.close()
         router.terminate()
         wait_all([router], 30)
+    assert server.cpu_s() == round(robot.cpu_s, 3)
 
 
 def test_robots_started_without_the_fork_server_run_the_same(tmp_path, monkeypatch):

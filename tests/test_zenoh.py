@@ -360,6 +360,10 @@ def test_bench_reports_the_launchers_cpu_per_message(tmp_path):
     [row] = run_bench(load("scenarios/line.toml"), ["zenoh"], 1, tmp_path)
     assert row["launcher_cpu_s"] > 0 and row["messages_per_robot_tick"] > 0
     assert 0 < row["launcher_cpu_us_per_message"] < 1e6 * row["launcher_cpu_s"]
+    # CPU per robot-tick: the robots' from the fork server, the recorder's from the children's rest
+    assert row["robot_cpu_us_per_robot_tick"] > 0 and row["recorder_cpu_us_per_robot_tick"] > 0
+    assert row["launcher_cpu_us_per_robot_tick"] == round(
+        1e6 * row["launcher_cpu_s"] / (row["active_ticks"] * load("scenarios/line.toml").n), 1)
 
 
 def test_bench_measures_the_memory_of_every_robot_process():
