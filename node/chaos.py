@@ -54,6 +54,7 @@ FRAME_TYPE = 0xC5
 _HDR = struct.Struct(">BBHHBBI")
 HEADER_BYTES = _HDR.size  # 12
 COMPLETE_BIT, TAINT_BIT = 0x01, 0x02
+_LISTEN = Action(LISTEN)  # (immutable: the one listening action, not a new one every slot)
 
 
 class NotOurs(ValueError):
@@ -104,6 +105,7 @@ class Chaos:
     def __init__(self, node: int, n_nodes: int, cfg: ChaosConfig, app: ChaosApp, rng: random.Random,
                  membership: MembershipConfig = MembershipConfig()):
         self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng
+        self.round_of = cfg.round_of  # (the round whose period holds a tick)
         self.full = (1 << n_nodes) - 1
         self.membership = Membership(node, n_nodes, membership, cfg.initiator)
         self.flags_len = getattr(app, "flags_len", None) or (n_nodes + 7) // 8
@@ -116,10 +118,6 @@ class Chaos:
         self.st: RoundState | None = None
         self.events: list[dict] = []
         self.results: list[dict] = []
-
-    # --- time ---------------------------------------------------------------------------------
-    def round_of(self, tick: int) -> int:
-        return self.cfg.round_of(tick)
 
     def _event(self, tick: int, kind: str, **kw: Any) -> None:
         st = self.st
@@ -267,7 +265,7 @@ class Chaos:
             return Action(OFF, until=self.cfg.round_start_tick(r + 1))
         if st.tx_slot:
             return Action(TX, st.frames[chunk])
-        return Action(LISTEN)
+        return _LISTEN
 
     def on_reception(self, tick: int, out: Outcome) -> None:
         st = self.st

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 import tomllib
+from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
@@ -106,10 +108,22 @@ class ChaosConfig:
 
     def round_start_tick(self, r: int) -> int:
         """First slot of round ``r``: rounds start every period, on the next slot boundary."""
-        return -(-(r * self.period_us) // self.slot_us)
+        starts = self._starts
+        if 0 <= r < len(starts):
+            return starts[r]
+        return -(-(r * self.period_ms * 1000) // self.slot_us)
+
+    @cached_property
+    def _starts(self) -> list[int]:
+        """The first tick of every round and of the two after the last (asked for several
+        times a tick: a table once instead of the arithmetic each time)."""
+        return [-(-(r * self.period_ms * 1000) // self.slot_us) for r in range(self.rounds + 2)]
 
     def round_of(self, tick: int) -> int:
         """The round whose period holds ``tick``."""
+        starts = self._starts
+        if 0 <= tick < starts[-1]:
+            return bisect_right(starts, tick) - 1  # (the last round starting at or before tick)
         r = tick * self.slot_us // self.period_us
         while self.round_start_tick(r + 1) <= tick:
             r += 1

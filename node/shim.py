@@ -203,10 +203,14 @@ class RadioShim:
             return None
         self._take(rec)
         ahead = self._ahead.get(j)
+        if ahead is None:  # (nearly always: records arrive in order)
+            if self.gaps:
+                self.gaps.pop(j, None)
+            return None
         while ahead and self.cover[j] in ahead:
             self._take(ahead.pop(self.cover[j]))
         if not ahead:
-            self._ahead.pop(j, None)
+            del self._ahead[j]
             self.gaps.pop(j, None)
         else:
             self.gaps[j] = self.cover[j]

@@ -55,6 +55,8 @@ class AirRecord(NamedTuple):
 
 
 _pack = msgpack.Packer(use_bin_type=True).pack
+_unpackb = msgpack.unpackb
+_record = tuple.__new__  # _record(AirRecord, fields): an AirRecord without the Python-level __new__
 
 
 def encode_air(r: AirRecord) -> bytes:
@@ -67,10 +69,10 @@ def _num(v: Any) -> bool:
 
 def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
     try:
-        v = msgpack.unpackb(data, raw=False, use_list=True)
+        v = _unpackb(data, raw=False, use_list=False)
     except Exception as e:  # msgpack raises several types for garbage
         raise Malformed(f"not msgpack: {e}") from None
-    if not isinstance(v, list) or len(v) != 9 or v[0] != VERSION:
+    if type(v) is not tuple or len(v) != 9 or v[0] != VERSION:
         raise Malformed("not an air record of version 1")
     _, node, tick, horizon, action, frame, x, y, p = v
     if not (type(node) is int and type(tick) is int and type(horizon) is int):
@@ -88,7 +90,7 @@ def decode_air(data: bytes, expect_node: int | None = None) -> AirRecord:
         raise Malformed("frame on a non-TX record")
     if type(x) is float and type(y) is float and type(p) is float:  # (what robots send: one check)
         if -1e7 <= x <= 1e7 and -1e7 <= y <= 1e7 and -100.0 <= p <= 100.0:  # (False for nan)
-            return AirRecord(node, tick, horizon, action, frame, x, y, p)
+            return _record(AirRecord, v[1:])  # (= AirRecord(node, tick, ..., p))
     if not (_num(x) and _num(y) and _num(p)):
         raise Malformed("position and power must be numbers")
     if abs(x) > 1e7 or abs(y) > 1e7 or not -100.0 <= p <= 100.0:
