@@ -105,14 +105,17 @@ def run_router(config_file: str | None, listen: list[str]) -> int:
     import signal
     import threading
 
-    from .transport.zenoh_bus import make_config, open_session
+    from .transport.zenoh_bus import SIGNALS_EVERY_S, make_config, open_session
 
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
     with open_session(make_config("router", listen=listen, file=config_file)):
         print("router up", flush=True)
-        stop.wait()
+        # in slices: a signal the kernel hands to one of Zenoh's threads only marks the handler
+        # pending, and this thread runs it when it wakes (see zenoh_bus.SIGNALS_EVERY_S)
+        while not stop.wait(SIGNALS_EVERY_S):
+            pass
     return 0
 
 

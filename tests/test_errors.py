@@ -7,6 +7,7 @@ import json
 import socket
 import subprocess
 
+import pytest
 import zenoh
 
 from node.launcher import free_port
@@ -115,6 +116,22 @@ def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
     assert "services:" in target.read_text()
 
 
+@pytest.fixture
+def sigint_handled():
+    """Children of this process get SIGINT's default: a suite started in the background by a
+    shell without job control ignores SIGINT, and every process it starts inherits that (a
+    Python started so never turns Ctrl-C into KeyboardInterrupt). A handled signal is reset to
+    its default in a child at exec, so this process handles it while the test runs."""
+    import signal
+
+    old = signal.getsignal(signal.SIGINT)
+    if old == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+@pytest.mark.usefixtures("sigint_handled")
 def test_ctrl_c_ends_a_robot_with_one_line_not_a_traceback():
     import signal
     import threading
@@ -135,6 +152,58 @@ def test_ctrl_c_ends_a_robot_with_one_line_not_a_traceback():
                 p.kill()
         sub.undeclare()
     assert p.returncode == 130 and "Traceback" not in err and err.strip().splitlines()[-1] == "node: interrupted", err
+
+
+def _to_a_zenoh_thread(pid: int, sig: int) -> str:
+    """Send ``sig`` to one of Zenoh's threads in process ``pid`` (tgkill), as the kernel may hand
+    a signal sent to the whole process to any thread that does not block it. Returns its name."""
+    import ctypes
+    import os
+
+    threads = {int(t): open(f"/proc/{pid}/task/{t}/comm").read().strip() for t in os.listdir(f"/proc/{pid}/task")}
+    tid, name = next((t, n) for t, n in sorted(threads.items()) if t != pid and n.split("-")[0] in ZENOH_THREADS)
+    assert ctypes.CDLL(None, use_errno=True).tgkill(pid, tid, sig) == 0
+    return name
+
+
+ZENOH_THREADS = {"app", "acc", "net", "rx", "tx"}  # (Zenoh's runtimes name their worker threads so)
+
+
+@pytest.mark.usefixtures("sigint_handled")
+def test_a_signal_that_lands_on_one_of_zenohs_threads_still_ends_a_robot_and_a_router(tmp_path):
+    """A robot waiting at its start barrier (300 s allowed) and a router stop on a SIGINT, a
+    SIGTERM, handed to one of their Zenoh threads rather than the main thread: the main thread
+    runs Python's handler once it wakes, and it never sleeps long (zenoh_bus.SIGNALS_EVERY_S).
+    Before, the robot sat out its whole wait, and the router never stopped."""
+    import signal
+    import threading
+
+    from .hosts import start, wait_all
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start(mrta_argv(["mrta", "router", "--listen", endpoint]), log=tmp_path / "router.log")
+    try:
+        up = threading.Event()
+        with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
+            sub = s.liveliness().declare_subscriber("mrta/zsig/alive/robot/0", lambda x: up.set(), history=True)
+            p = subprocess.Popen(mrta_argv(["mrta", "node", "--id", "0", "scenarios/line.toml", "--connect", endpoint,
+                                            "--run", "zsig", "--start-timeout", "300"]),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            try:
+                assert up.wait(60), "the robot never came up"
+                _to_a_zenoh_thread(p.pid, signal.SIGINT)
+                _out, err = p.communicate(timeout=60)
+            finally:
+                if p.poll() is None:
+                    p.kill()
+            sub.undeclare()
+        assert p.returncode == 130 and err.strip().splitlines()[-1] == "node: interrupted", err
+        _to_a_zenoh_thread(router.pid, signal.SIGTERM)
+        assert router.wait(timeout=60) == 0
+    finally:
+        if router.poll() is None:
+            router.kill()
+        wait_all([router], 30)
 
 
 def test_every_command_has_help_with_h_and_the_app_a_version():

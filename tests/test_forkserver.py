@@ -53,8 +53,8 @@ def test_a_forked_robot_runs_is_measured_as_a_robot_and_can_be_killed(tmp_path):
         m._sample()
         f = m.figures()
         assert f["robot_processes"] == 1 and 1 < f["robot_private_mb"] <= f["robot_rss_mb"], f
-        robot.send_signal(signal.SIGKILL)
         assert robot.cpu_s is None  # (known once it has ended)
+        robot.send_signal(signal.SIGKILL)
         assert robot.wait(timeout=60) == -signal.SIGKILL
         assert robot.cpu_s > 0  # a killed child's CPU is reported too
     finally:

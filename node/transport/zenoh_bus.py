@@ -54,6 +54,11 @@ log = logging.getLogger(__name__)
 
 AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN = range(9)
 HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
+# The main thread never sleeps longer than this at once: a signal (Ctrl-C, SIGTERM) the kernel
+# hands to one of Zenoh's threads instead only marks Python's handler as pending, and the main
+# thread runs it once it wakes (a robot at its start barrier, in one 120 s wait, sat out the
+# whole wait: reproduced with tgkill to its Zenoh thread)
+SIGNALS_EVERY_S = 0.2
 HISTORY_ASKS = 240  # at most this many asks for the same gap
 WAKE = b"wake"  # the attachment of a wake-up put into a robot's own channel
 AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (a neighbour cannot run far ahead of a robot it waits for)
@@ -310,11 +315,18 @@ class _Inbox:
 
     # --- waiting --------------------------------------------------------------------------
     def wait_control(self, timeout_s: float) -> bool:
-        """Sleep until a control message arrives; False on timeout."""
+        """Sleep until a control message arrives; False on timeout. In slices of
+        SIGNALS_EVERY_S, so that a pending signal handler runs meanwhile."""
         self.wake.clear()
         if self.items:  # arrived between the last drain and now
             return True
-        return self.wake.wait(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            if self.wake.wait(min(left, SIGNALS_EVERY_S)):
+                return True
 
     def wait(self, missing: set[int], timeout_s: float) -> bool:
         """Sleep until a record of a neighbour in ``missing`` or a control message arrives
