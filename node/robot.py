@@ -311,15 +311,15 @@ class Robot:
         if self.mobile:
             out += self._plan(shim)
         ended = bool(self.protocol.events)
-        events = self._events + self.protocol.events if ended or self._events else None
-        if events is not None:
-            self._events, self.protocol.events = [], []
+        events = ()
+        if ended or self._events:  # (most passes have none: no lists made for them)
+            events, self._events, self.protocol.events = self._events + self.protocol.events, [], []
         pending = shim.rx_log
         if len(pending) >= RX_BATCH or (pending and (ended or shim.done)):
             out.append(("rx", encode_rx(self.id, pending)))
             self._rx_sent += len(pending)
             pending.clear()
-        if events is not None:
+        if events:
             out.extend(("event", encode_json(e)) for e in events)
         if shim.done and not self.result_sent and not self.hold_result:
             out.append(("result", encode_json(self.result())))

@@ -109,15 +109,16 @@ class ChaosConfig:
     def round_start_tick(self, r: int) -> int:
         """First slot of round ``r``: rounds start every period, on the next slot boundary."""
         starts = self._starts
-        if 0 <= r < len(starts):
-            return starts[r]
-        return -(-(r * self.period_ms * 1000) // self.slot_us)
+        return starts[r] if 0 <= r < len(starts) else self._start(r)
+
+    def _start(self, r: int) -> int:
+        return -(-(r * self.period_us) // self.slot_us)
 
     @cached_property
     def _starts(self) -> list[int]:
         """The first tick of every round and of the two after the last (asked for several
         times a tick: a table once instead of the arithmetic each time)."""
-        return [-(-(r * self.period_ms * 1000) // self.slot_us) for r in range(self.rounds + 2)]
+        return [self._start(r) for r in range(self.rounds + 2)]
 
     def round_of(self, tick: int) -> int:
         """The round whose period holds ``tick``."""

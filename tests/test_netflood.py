@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 
 import pytest
-from dataclasses import replace
 
 from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
 from node.netflood import Netflood, NetfloodConfig, Queued
