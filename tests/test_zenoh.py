@@ -233,7 +233,13 @@ def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_pat
 
     path = scenario_file("line.toml", rounds=10)
     sc = load(path)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    # the hostile session listens before the run exists and the run's router connects to it:
+    # a client connecting to the router instead retries every 1, 2, 4 s while the router is
+    # not up yet, and a run of 10 rounds can be over before its next try (seen in CI)
+    hostile_at = f"tcp/127.0.0.1:{free_port()}"
+    router_file = tmp_path / "router.json5"
+    router_file.write_text(json.dumps({"mode": "router", "scouting": {"multicast": {"enabled": False}},
+                                       "connect": {"endpoints": [hostile_at]}}))
     run_id = "hostile"
     prefix = f"mrta/{run_id}"
     bad_events = [b"\xff\x00 not json", json.dumps({"node": 0, "kind": "off", "round": "x"}).encode(),
@@ -254,7 +260,7 @@ def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_pat
     def hostile():
         want = {f"{prefix}/alive/robot/{k}" for k in range(sc.n)} | {f"{prefix}/alive/recorder"}
         seen: set[str] = set()
-        with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
+        with zenoh.open(make_config("peer", listen=[hostile_at])) as s:
             up = threading.Event()
 
             def on_token(sample):
@@ -263,6 +269,7 @@ def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_pat
                     up.set()
 
             tok = s.liveliness().declare_subscriber(f"{prefix}/alive/**", on_token, history=True)
+            opened.set()
             assert up.wait(120), sorted(want - seen)
             for data in bad_events:
                 s.put(f"{prefix}/event/0", data)
@@ -275,9 +282,11 @@ def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_pat
             tok.undeclare()
         sent.set()
 
+    opened = threading.Event()
     t = threading.Thread(target=hostile, daemon=True)
     t.start()
-    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", run_id=run_id, listen=endpoint))
+    assert opened.wait(60)
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", run_id=run_id, router_config=router_file))
     t.join(60)
     assert sent.is_set()
     i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
