@@ -207,6 +207,45 @@ def test_a_killed_robot_process_started_again_rejoins(tmp_path, scenario_file, m
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
 
 
+def test_a_rejoining_robot_asks_the_router_who_is_alive():
+    # a run's recorder and 24 robots (all but 3; on the line, robot 3 hears 1, 2, 4 and 5),
+    # each token from a client session of its own as in a run, there before the new process
+    # asks: it must know them all, every time (taking the liveliness subscriber's history up to
+    # the recorder's token, the code before, missed some in 8 of 100 tries here), wait for its
+    # neighbours' grants, and say so when none comes; with no recorder there is no run to rejoin
+    import subprocess
+
+    from .hosts import mrta_argv
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    robots = [k for k in range(25) if k != 3]
+
+    def rejoin(run_id: str) -> subprocess.CompletedProcess:
+        return subprocess.run(mrta_argv(["mrta", "node", "--id", "3", "scenarios/line.toml", "--connect", endpoint,
+                                         "--run", run_id, "--rejoin", "--start-timeout", "1"]),
+                              capture_output=True, text=True, timeout=60)
+
+    with zenoh.open(make_config("router", listen=[endpoint])):
+        clients = [zenoh.open(make_config("client", connect=[endpoint])) for _ in range(1 + len(robots))]
+        tokens = [c.liveliness().declare_token(f"mrta/r/alive/{who}")
+                  for c, who in zip(clients, ["recorder"] + [f"robot/{k}" for k in robots])]
+        for _ in range(4):
+            p = rejoin("r")
+            assert p.returncode == 3, p.stderr[-800:]
+            assert f"robots alive: {robots}; neighbours to take it back: [1, 2, 4, 5]" in p.stderr, p.stderr[-800:]
+            for j in (1, 2, 4, 5):
+                assert f"neighbour {j} did not take it back within 1 s" in p.stderr, p.stderr[-800:]
+            assert f"no neighbour of robot 3 took it back (alive: {robots}): nothing to rejoin" in p.stderr, \
+                p.stderr[-800:]
+        tokens.append(clients[1].liveliness().declare_token("mrta/q/alive/robot/2"))
+        p = rejoin("q")
+        assert p.returncode == 3 and "no recorder on the bus within 1 s: nothing to rejoin" in p.stderr, p.stderr[-800:]
+        for t in tokens:
+            t.undeclare()
+        for c in clients:
+            c.close()
+
+
 def test_moving_radios_over_processes_equal_inproc(tmp_path):
     # radio positions follow the robots (subscriptions follow whom each robot watches, plans go
     # to everyone); a robot dies at round 20 where it stands

@@ -354,42 +354,66 @@ class _Inbox:
             self.blocked = None
 
 
-def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout_s: float):
+def _alive_now(session, prefix: str, timeout_s: float) -> set[str]:
+    """The liveliness tokens of the run that the router knows, by a liveliness query (its
+    replies end once the router has answered them all).
+
+    Ask before the session declares a liveliness subscriber: a client session with one answers
+    such queries itself, from the tokens it has been told of so far, which just after the
+    subscriber's declaration is none or part of them (measured with zenoh 1.10: 0 of 25 tokens
+    in 20 of 20 queries made right after it, 25 of 25 in every query before it). Taking the
+    subscriber's history instead, up to the recorder's token, missed live robots on a loaded
+    machine: the history comes in several deliveries."""
+    return {str(r.ok.key_expr) for r in session.liveliness().get(f"{prefix}/alive/**", timeout=max(1.0, timeout_s))
+            if r.ok is not None}
+
+
+def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout_s: float, alive: set[str]):
     """A robot started again into a running run (``mrta node --rejoin``): its neighbours that are
     alive take it back from their next unresolved tick and say so (``neighbour_back`` events);
     it starts at the first round after the latest of those ticks, silent until then. A neighbour
-    that is done, gone or does not answer within ``timeout_s`` is not waited for."""
+    that is done, gone or does not answer within ``timeout_s`` is not waited for.
+
+    ``alive``: the tokens present before the session's liveliness subscriber (:func:`_alive_now`);
+    what that subscriber brought since (its history, tokens that came or went) is applied after
+    them, in order. The recorder's token is there in every running run."""
     node = robot.id
-    # who is alive: the liveliness subscriber (history) delivers the tokens present; the
-    # recorder's is there in every running run, and it comes in the same delivery
-    present: set[int] = set()
     recorder = _alive_key(prefix, "recorder")
+    present: set[int] = set()
     seen_recorder = False
+
+    def seen(kind: str, key: str) -> None:
+        nonlocal seen_recorder
+        if _robot_of(key) is not None:
+            (present.add if kind == ALIVE else present.discard)(_robot_of(key))
+        elif key == recorder:
+            seen_recorder = kind == ALIVE
+
+    for key in alive:
+        seen(ALIVE, key)
     deadline = time.monotonic() + timeout_s
     take = lambda j, data: handle((AIR, j, data))  # noqa: E731  (records meanwhile: kept)
-    while time.monotonic() < deadline:
+    while True:
         inbox.drain(take)
         while inbox.items:
             kind, a, b = inbox.items.popleft()
-            if kind in (ALIVE, GONE) and _robot_of(a) is not None:
-                (present.add if kind == ALIVE else present.discard)(_robot_of(a))
-            elif kind == ALIVE and a == recorder:
-                seen_recorder = True
-            elif kind not in (ALIVE, GONE):
+            if kind in (ALIVE, GONE):
+                seen(kind, a)
+            else:
                 handle((kind, a, b))
-        if seen_recorder:
+        if seen_recorder or time.monotonic() >= deadline:
             break
         inbox.wait_control(max(0.0, min(1.0, deadline - time.monotonic())))
     if not seen_recorder:
         raise StartTimeout(f"no recorder on the bus within {timeout_s:.0f} s: nothing to rejoin")
-    # (tests: $MRTA_TEST_REJOIN_UNSEEN lists robots to take as missing from the history, which a
-    # loaded machine was seen to do; their late grants must still take them back)
+    # (tests: $MRTA_TEST_REJOIN_UNSEEN lists robots to take as not alive, as the subscriber's
+    # history alone once did on a loaded machine; their late grants must still take them back)
     present -= {int(x) for x in os.environ.get("MRTA_TEST_REJOIN_UNSEEN", "").split(",") if x.isdigit()}
     waiting = {j for j in robot.neighbours if j in present}
     log.info("robot %d: rejoining; robots alive: %s; neighbours to take it back: %s", node, sorted(present),
              sorted(waiting))
-    # every neighbour's events, for the whole run: the liveliness history may lack a robot that
-    # is alive (seen on a loaded machine), and its grant, when it comes, takes it back too
+    # every neighbour's events, for the whole run: a robot missing above (one that came up since,
+    # say) that grants it takes it back too
     subs = [session.declare_subscriber(f"{prefix}/event/{j}", lambda s, j=j: inbox.control((GRANT, j, s.payload.to_bytes())))
             for j in robot.neighbours]
     token = session.liveliness().declare_token(_alive_key(prefix, f"robot/{node}"))
@@ -479,6 +503,8 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
     prefix = f"mrta/{run_id}"
     _lean_process(realtime)
     with open_session(conf) as session:
+        # (before any liveliness subscriber of this session: see _alive_now)
+        alive = _alive_now(session, prefix, start_timeout_s) if rejoin else set()
         inbox = _Inbox(session, prefix)
         items = inbox.items
         # fixed radios: the interference neighbours, for the whole run; moving radios: the robots
@@ -614,7 +640,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
             return 2
         if rejoin:
             try:
-                token, rejoined_at, grant_subs = _rejoin(session, robot, prefix, inbox, handle, start_timeout_s)
+                token, rejoined_at, grant_subs = _rejoin(session, robot, prefix, inbox, handle, start_timeout_s, alive)
                 subs += grant_subs
             except StartTimeout as e:
                 log.error("robot %d: %s", node, e)
