@@ -126,14 +126,16 @@ def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict:
 def secure_config(robots: int, dictionary_file: str) -> dict:
     """A router config with user/password authentication and default-deny access control.
 
-    Robot k (user ``robot<k>``) may publish only under its own keys (air/rx/event/result/<k>),
-    subscribe to the air topics and its own ack, and hold only its own liveliness token; the
-    ``recorder`` user may subscribe to everything and publish acks. Nobody else may publish:
+    Robot k (user ``robot<k>``) may publish only under its own keys (air, rx, event, result,
+    plan, cmd and pose of <k>: a car's driver logs in as its robot), subscribe to the air
+    topics, the plans (moving radios), the events (a rejoining robot's grants) and its own ack,
+    pose and cmd (its driver), and hold only its own liveliness token; the ``recorder`` user may subscribe to
+    everything and publish acks. Nobody else may publish:
     there is no other user, and whatever no rule allows is denied. :mod:`node.secure` adds TLS
     and the passwords."""
     p = "mrta/*"
     rules = [
-        _rule("robots-in-listen", "ingress", ["declare_subscriber"], [f"{p}/air/*"]),
+        _rule("robots-in-listen", "ingress", ["declare_subscriber"], [f"{p}/air/*", f"{p}/plan/*", f"{p}/event/*"]),
         _rule("robots-in-alive", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [f"{p}/alive/**"]),
         _rule("all-out-data", "egress", ["put", "declare_subscriber"], ["mrta/**"]),
         _rule("all-out-alive", "egress", ["liveliness_token", "declare_liveliness_subscriber"], ["mrta/**"]),
@@ -153,9 +155,9 @@ def secure_config(robots: int, dictionary_file: str) -> dict:
               "all-out-history"]
     for k in range(robots):
         rules.append(_rule(f"robot{k}-own", "ingress", ["put"],
-                           [f"{p}/{t}/{k}" for t in ("air", "rx", "event", "result")]))
+                           [f"{p}/{t}/{k}" for t in ("air", "rx", "event", "result", "plan", "cmd", "pose")]))
         rules.append(_rule(f"robot{k}-token", "ingress", ["liveliness_token"], [f"{p}/alive/robot/{k}"]))
-        rules.append(_rule(f"robot{k}-ack", "ingress", ["declare_subscriber"], [f"{p}/ack/{k}"]))
+        rules.append(_rule(f"robot{k}-ack", "ingress", ["declare_subscriber"], [f"{p}/ack/{k}", f"{p}/pose/{k}", f"{p}/cmd/{k}"]))
         rules.append(_rule(f"robot{k}-history", "ingress", ["declare_queryable", "reply"], [f"{p}/history/{k}"]))
         subjects.append({"id": f"robot{k}", "usernames": [f"robot{k}"]})
         policies.append({"rules": shared + [f"robot{k}-own", f"robot{k}-token", f"robot{k}-ack", f"robot{k}-history"],

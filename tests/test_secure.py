@@ -82,12 +82,46 @@ def test_a_robot_cannot_speak_as_another(material, router):
         # robot 3 tries to speak as robot 4, then speaks as itself; its messages arrive in
         # order, so once its own record is in, a forged one would have arrived before it
         for _ in range(100):
-            for key in ("air/4", "result/4", "event/4", "ack/4", "air/3"):
+            for key in ("air/4", "result/4", "event/4", "ack/4", "plan/4", "cmd/4", "pose/4", "air/3"):
                 r3.put(f"mrta/acl/{key}", b"x", congestion_control=zenoh.CongestionControl.BLOCK)
             if own.wait(0.2):
                 break
     sub.undeclare()
     assert own.is_set() and set(got) == {"mrta/acl/air/3"}, got
+
+
+def test_a_robot_may_say_and_hear_what_rejoining_moving_and_driving_need(material, router):
+    # a rejoining robot hears its neighbours' events (their grants), a moving one every plan; a
+    # car's driver, logged in as its robot, takes the robot's motion goals and gives its pose
+    # (before, the access control let none of these through: --secure with --restart waited
+    # for grants that never came)
+    ep, _ = router
+    want = {"robot4": {"mrta/acl/event/3", "mrta/acl/plan/3"}, "driver": {"mrta/acl/cmd/3"},
+            "robot3": {"mrta/acl/pose/3"}}
+    heard: dict[str, set[str]] = {w: set() for w in want}
+    done = threading.Event()
+
+    def on(who):
+        def take(s):
+            heard[who].add(str(s.key_expr))
+            if all(heard[w] >= want[w] for w in want):
+                done.set()
+        return take
+
+    with _client(material, ep, "robot3") as r3, _client(material, ep, "robot4") as r4, \
+            _client(material, ep, "robot3") as driver:
+        subs = [r4.declare_subscriber(f"mrta/acl/{t}/*", on("robot4")) for t in ("event", "plan")]
+        subs.append(driver.declare_subscriber("mrta/acl/cmd/3", on("driver")))
+        subs.append(r3.declare_subscriber("mrta/acl/pose/3", on("robot3")))
+        for _ in range(50):  # (again until the subscriptions have reached the router)
+            for key in ("event/3", "plan/3", "cmd/3"):
+                r3.put(f"mrta/acl/{key}", b"x")
+            driver.put("mrta/acl/pose/3", b"x")
+            if done.wait(0.2):
+                break
+        for s in subs:
+            s.undeclare()
+    assert heard == want, heard
 
 
 def test_history_queries_pass_the_secured_router(material, router):
@@ -190,6 +224,18 @@ def test_a_whole_secured_run_equals_inproc(tmp_path):
     assert all("--password" not in (tmp_path / "z" / "logs" / f).read_text() for f in ("recorder.log",))
     v = replay.verify(tmp_path / "z" / "run.mcap")
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
+
+
+def test_moving_radios_through_the_access_control_get_every_plan(tmp_path):
+    # plans (where each robot's radio will be) pass the secured router: before, the access
+    # control dropped every one, and the robots ran on their neighbours' air records alone
+    sc = load("scenarios/mobile-small.toml")
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", secure=True))
+    i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
+    assert z["dead"] == [] and set(z["exit_codes"].values()) == {0} and z["malformed"] == 0
+    assert z["messages_received"]["plan"] > 0.99 * i["messages_received"]["plan"] > 0, \
+        (z["messages_received"], i["messages_received"])
+    assert z["per_round"] == i["per_round"] and z["tracks"] == i["tracks"]
 
 
 def test_a_login_or_ca_of_another_folder_gets_a_one_line_error_naming_both(material, router, tmp_path):
