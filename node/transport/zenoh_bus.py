@@ -60,6 +60,7 @@ HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 # whole wait: reproduced with tgkill to its Zenoh thread)
 SIGNALS_EVERY_S = 0.2
 HISTORY_ASKS = 240  # at most this many asks for the same gap
+QUERY_TIMEOUT_S = 10.0  # a liveliness query unanswered this long is given up (see _alive_now)
 WAKE = b"wake"  # the attachment of a wake-up put into a robot's own channel
 AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (a neighbour cannot run far ahead of a robot it waits for)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
@@ -363,9 +364,13 @@ def _alive_now(session, prefix: str, timeout_s: float) -> set[str]:
     subscriber's declaration is none or part of them (measured with zenoh 1.10: 0 of 25 tokens
     in 20 of 20 queries made right after it, 25 of 25 in every query before it). Taking the
     subscriber's history instead, up to the recorder's token, missed live robots on a loaded
-    machine: the history comes in several deliveries."""
-    return {str(r.ok.key_expr) for r in session.liveliness().get(f"{prefix}/alive/**", timeout=max(1.0, timeout_s))
-            if r.ok is not None}
+    machine: the history comes in several deliveries.
+
+    A router answers in milliseconds; one whose access control denies the query answers at
+    once with nothing (measured), and the subscriber's history then stands alone. The wait is
+    capped at ``QUERY_TIMEOUT_S`` all the same, not at the whole start timeout."""
+    return {str(r.ok.key_expr) for r in session.liveliness().get(
+        f"{prefix}/alive/**", timeout=min(max(1.0, timeout_s), QUERY_TIMEOUT_S)) if r.ok is not None}
 
 
 def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout_s: float, alive: set[str]):
