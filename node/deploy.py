@@ -129,10 +129,9 @@ def secure_config(robots: int, dictionary_file: str) -> dict:
     Robot k (user ``robot<k>``) may publish only under its own keys (air, rx, event, result,
     plan, cmd and pose of <k>: a car's driver logs in as its robot), subscribe to the air
     topics, the plans (moving radios), the events (a rejoining robot's grants) and its own ack,
-    pose and cmd (its driver), and hold only its own liveliness token; the ``recorder`` user may subscribe to
-    everything and publish acks. Nobody else may publish:
-    there is no other user, and whatever no rule allows is denied. :mod:`node.secure` adds TLS
-    and the passwords."""
+    pose and cmd (its driver), and hold only its own liveliness token; the ``recorder`` user
+    may subscribe to everything and publish acks. Nobody else may publish: there is no other
+    user, and whatever no rule allows is denied. :mod:`node.secure` adds TLS and the passwords."""
     p = "mrta/*"
     rules = [
         _rule("robots-in-listen", "ingress", ["declare_subscriber"], [f"{p}/air/*", f"{p}/plan/*", f"{p}/event/*"]),
