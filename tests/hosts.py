@@ -24,6 +24,11 @@ def mrta_argv(command: list[str]) -> list[str]:
     return MRTA + command[1:]
 
 
+def run_mrta(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """``mrta ARGS...`` to its end, its output captured as text."""
+    return subprocess.run(mrta_argv(["mrta", *args]), capture_output=True, text=True, timeout=timeout)
+
+
 def start(argv: list[str], env: dict | None = None, log: Path | None = None, netns: str | None = None):
     if netns:
         argv = ["ip", "netns", "exec", netns] + argv

@@ -13,11 +13,7 @@ import zenoh
 from node.launcher import free_port
 from node.transport.zenoh_bus import make_config
 
-from .hosts import mrta_argv
-
-
-def _mrta(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run(mrta_argv(["mrta", *args]), capture_output=True, text=True, timeout=timeout)
+from .hosts import mrta_argv, run_mrta
 
 
 def _one_line_error(p: subprocess.CompletedProcess, says: str) -> None:
@@ -28,12 +24,12 @@ def _one_line_error(p: subprocess.CompletedProcess, says: str) -> None:
 
 
 def test_a_robot_without_connect_is_told_to_give_one():
-    _one_line_error(_mrta("node", "--id", "0", "scenarios/demo.toml"), "give --connect tcp/HOST:PORT")
+    _one_line_error(run_mrta("node", "--id", "0", "scenarios/demo.toml"), "give --connect tcp/HOST:PORT")
 
 
 def test_a_robot_whose_router_is_not_there_is_told_so():
     port = free_port()
-    _one_line_error(_mrta("node", "--id", "0", "scenarios/demo.toml", "--connect", f"tcp/127.0.0.1:{port}",
+    _one_line_error(run_mrta("node", "--id", "0", "scenarios/demo.toml", "--connect", f"tcp/127.0.0.1:{port}",
                           "--connect-timeout", "1"), f"no router answers at tcp/127.0.0.1:{port}")
 
 
@@ -42,7 +38,7 @@ def test_a_router_whose_port_is_taken_is_told_so():
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        _one_line_error(_mrta("router", "--listen", f"tcp/127.0.0.1:{port}"), "the port is in use")
+        _one_line_error(run_mrta("router", "--listen", f"tcp/127.0.0.1:{port}"), "the port is in use")
 
 
 def test_a_wrong_password_is_told_apart_from_an_absent_router(tmp_path):
@@ -52,10 +48,10 @@ def test_a_wrong_password_is_told_apart_from_an_absent_router(tmp_path):
     conf = make_config("router", listen=[endpoint])
     conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
     with zenoh.open(conf):
-        p = _mrta("node", "--id", "0", "scenarios/demo.toml", "--connect", endpoint, "--connect-timeout", "2",
+        p = run_mrta("node", "--id", "0", "scenarios/demo.toml", "--connect", endpoint, "--connect-timeout", "2",
                   "--user", "robot0", "--password", "wrong")
         _one_line_error(p, "refused the session: wrong --user/--password")
-        p = _mrta("record", "scenarios/demo.toml", "--connect", endpoint, "--connect-timeout", "2",
+        p = run_mrta("record", "scenarios/demo.toml", "--connect", endpoint, "--connect-timeout", "2",
                   "--run", "x", "--out", str(tmp_path / "x.mcap"))
         _one_line_error(p, "refused the session: it wants a login")
 
@@ -65,7 +61,7 @@ def test_replay_publish_without_connect_says_what_to_give(tmp_path):
     from node.scenario import load
 
     launch(load("scenarios/line.toml"), RunOptions(out=tmp_path, transport="inproc"))
-    _one_line_error(_mrta("replay", str(tmp_path / "run.mcap"), "--publish"), "--connect tcp/HOST:PORT")
+    _one_line_error(run_mrta("replay", str(tmp_path / "run.mcap"), "--publish"), "--connect tcp/HOST:PORT")
 
 
 def test_a_kill_that_would_never_happen_is_refused():
@@ -230,10 +226,10 @@ def test_every_command_has_help_with_h_and_the_app_a_version():
 
 
 def test_usage_errors_of_any_command_are_one_line():
-    _one_line_error(_mrta("node", "--robots", "x"), "mrta node: Invalid value for '--robots'")
-    _one_line_error(_mrta("record", "scenarios/line.toml"), "mrta record: Missing option '--out'")
-    _one_line_error(_mrta("nosuch"), "No such command 'nosuch'")
-    _one_line_error(_mrta("run", "scenarios/line.toml", "--transport", "bogus"), "--transport: expected one of")
+    _one_line_error(run_mrta("node", "--robots", "x"), "mrta node: Invalid value for '--robots'")
+    _one_line_error(run_mrta("record", "scenarios/line.toml"), "mrta record: Missing option '--out'")
+    _one_line_error(run_mrta("nosuch"), "No such command 'nosuch'")
+    _one_line_error(run_mrta("run", "scenarios/line.toml", "--transport", "bogus"), "--transport: expected one of")
 
 
 def test_process_commands_have_the_apps_help_style_and_the_launchers_fast_path_the_same_options():
@@ -241,7 +237,7 @@ def test_process_commands_have_the_apps_help_style_and_the_launchers_fast_path_t
     # same option table with argparse (python -m node.proc), which skips typer's import
     from node import proc
 
-    typer_help = _mrta("node", "-h").stdout
+    typer_help = run_mrta("node", "-h").stdout
     assert "Usage: mrta node" in typer_help and "Robot id, 0-based." in typer_help and "$MRTA_ID" in typer_help
     import sys
 

@@ -215,17 +215,14 @@ def test_a_rejoining_robot_asks_the_router_who_is_alive():
     # asks: it must know them all, every time (taking the liveliness subscriber's history up to
     # the recorder's token, the code before, missed some in 8 of 100 tries here), wait for its
     # neighbours' grants, and say so when none comes; with no recorder there is no run to rejoin
-    import subprocess
-
-    from .hosts import mrta_argv
+    from .hosts import run_mrta
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     robots = [k for k in range(25) if k != 3]
 
-    def rejoin(run_id: str) -> subprocess.CompletedProcess:
-        return subprocess.run(mrta_argv(["mrta", "node", "--id", "3", "scenarios/line.toml", "--connect", endpoint,
-                                         "--run", run_id, "--rejoin", "--start-timeout", "1"]),
-                              capture_output=True, text=True, timeout=60)
+    def rejoin(run_id: str):
+        return run_mrta("node", "--id", "3", "scenarios/line.toml", "--connect", endpoint, "--run", run_id,
+                        "--rejoin", "--start-timeout", "1")
 
     with zenoh.open(make_config("router", listen=[endpoint])):
         clients = [zenoh.open(make_config("client", connect=[endpoint])) for _ in range(1 + len(robots))]

@@ -389,8 +389,9 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
 
     def seen(kind: str, key: str) -> None:
         nonlocal seen_recorder
-        if _robot_of(key) is not None:
-            (present.add if kind == ALIVE else present.discard)(_robot_of(key))
+        k = _robot_of(key)
+        if k is not None:
+            (present.add if kind == ALIVE else present.discard)(k)
         elif key == recorder:
             seen_recorder = kind == ALIVE
 
