@@ -501,3 +501,36 @@ def test_a_robot_loop_blocked_in_a_channel_wakes_for_control_and_its_wake_ups_st
         assert not quiet.wait({4}, 0.1) and not quiet.ready()  # nothing comes: the timer ends the wait
         quiet.close()
         quiet.channels.pop(4).undeclare()
+
+
+def test_sessions_use_small_batches_and_still_carry_big_messages_and_held_samples(tmp_path):
+    from node.transport.zenoh_bus import BATCH_BYTES, RX_BUFFERS
+
+    conf = make_config("client")
+    assert int(conf.get_json("transport/link/tx/batch_size")) == BATCH_BYTES < 65535
+    assert int(conf.get_json("transport/link/rx/buffer_size")) == BATCH_BYTES * RX_BUFFERS
+    own = tmp_path / "own.json5"  # a config file's own value wins
+    own.write_text('{ mode: "client", transport: { link: { tx: { batch_size: 8192 } } } }')
+    conf = make_config("client", file=own)
+    assert int(conf.get_json("transport/link/tx/batch_size")) == 8192
+    assert int(conf.get_json("transport/link/rx/buffer_size")) == BATCH_BYTES * RX_BUFFERS
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    client = make_config("client", connect=[endpoint], connect_timeout_ms=30_000)
+    with zenoh.open(make_config("router", listen=[endpoint])), zenoh.open(client) as a, zenoh.open(client) as b:
+        # as a robot does: subscribe, then declare a token, which reaches the router after the
+        # subscription; the publisher waits for the token
+        up = threading.Event()
+        seen = a.liveliness().declare_subscriber("mrta/t/alive/*", lambda s: up.set(), history=True)
+        sub = b.declare_subscriber("mrta/t/air/1", zenoh.handlers.FifoChannel(1024))
+        token = b.liveliness().declare_token("mrta/t/alive/1")
+        assert up.wait(60)
+        pub = a.declare_publisher("mrta/t/air/1", congestion_control=zenoh.CongestionControl.BLOCK)
+        big = bytes(range(256)) * 1200  # 300 KB: many batches of 4 KB, reassembled
+        sent = [b"r%d" % i for i in range(RX_BUFFERS * 4)] + [big, b"last"]
+        for data in sent:  # nothing taken meanwhile: every sample keeps its receive buffer
+            pub.put(data)
+        received = [sub.recv().payload.to_bytes() for _ in sent]
+        assert received == sent
+        for d in (token, seen, sub, pub):
+            d.undeclare()

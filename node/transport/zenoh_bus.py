@@ -64,6 +64,16 @@ QUERY_TIMEOUT_S = 10.0  # a liveliness query unanswered this long is given up (s
 WAKE = b"wake"  # the attachment of a wake-up put into a robot's own channel
 AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (a neighbour cannot run far ahead of a robot it waits for)
 ROBOT_TOPICS = ("air", "rx", "event", "result")
+# Zenoh's batches and receive buffers (every session: robots, recorder, routers). Zenoh reads
+# each batch into a buffer from a pool of rx/buffer_size / batch_size buffers, and allocates a new
+# zeroed one when none is free. Its default is one 64 KB buffer per link, and a sample waiting in a
+# robot's FIFO channel keeps its batch's buffer: so nearly every read zeroed 64 KB (5 us of a
+# robot-tick's 280 in perf at 100 robots, and the caches it evicted). Air records are 30-200 bytes;
+# 4 KB batches and 16 buffers per link: 7-16 % more active ticks/s at 100 robots
+# (docs/performance.md). A config file's own values win (any but Zenoh's default).
+BATCH_BYTES = 4096
+RX_BUFFERS = 16
+_ZENOH_DEFAULT_BATCH = 65535  # (the default of both settings in zenoh 1.x)
 
 
 class StartTimeout(RuntimeError):
@@ -89,6 +99,10 @@ def make_config(mode: str, connect: list[str] | tuple = (), listen: list[str] | 
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    for key, value in (("transport/link/tx/batch_size", BATCH_BYTES),
+                       ("transport/link/rx/buffer_size", BATCH_BYTES * RX_BUFFERS)):
+        if _conf_value(conf, key) == _ZENOH_DEFAULT_BATCH:
+            conf.insert_json5(key, str(value))
     return conf
 
 
