@@ -522,15 +522,24 @@ def test_sessions_use_small_batches_and_still_carry_big_messages_and_held_sample
         # subscription; the publisher waits for the token
         up = threading.Event()
         seen = a.liveliness().declare_subscriber("mrta/t/alive/*", lambda s: up.set(), history=True)
-        sub = b.declare_subscriber("mrta/t/air/1", zenoh.handlers.FifoChannel(1024))
+        kept, complete = [], threading.Event()  # the samples kept: each holds its receive buffer
+        expected = RX_BUFFERS * 4 + 2
+
+        def on_sample(sample) -> None:
+            kept.append(sample)
+            if len(kept) == expected:
+                complete.set()
+
+        sub = b.declare_subscriber("mrta/t/air/1", on_sample)
         token = b.liveliness().declare_token("mrta/t/alive/1")
         assert up.wait(60)
         pub = a.declare_publisher("mrta/t/air/1", congestion_control=zenoh.CongestionControl.BLOCK)
         big = bytes(range(256)) * 1200  # 300 KB: many batches of 4 KB, reassembled
         sent = [b"r%d" % i for i in range(RX_BUFFERS * 4)] + [big, b"last"]
-        for data in sent:  # nothing taken meanwhile: every sample keeps its receive buffer
+        assert len(sent) == expected
+        for data in sent:
             pub.put(data)
-        received = [sub.recv().payload.to_bytes() for _ in sent]
-        assert received == sent
+        assert complete.wait(60), f"{len(kept)} of {expected} samples arrived"
+        assert [x.payload.to_bytes() for x in kept] == sent
         for d in (token, seen, sub, pub):
             d.undeclare()

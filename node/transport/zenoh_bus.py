@@ -69,7 +69,7 @@ ROBOT_TOPICS = ("air", "rx", "event", "result")
 # zeroed one when none is free. Its default is one 64 KB buffer per link, and a sample waiting in a
 # robot's FIFO channel keeps its batch's buffer: so nearly every read zeroed 64 KB (5 us of a
 # robot-tick's 280 in perf at 100 robots, and the caches it evicted). Air records are 30-200 bytes;
-# 4 KB batches and 16 buffers per link: 7-16 % more active ticks/s at 100 robots
+# 4 KB batches and 16 buffers per link: +9 % active ticks/s at 100 robots (9 pairs)
 # (docs/performance.md). A config file's own values win (any but Zenoh's default).
 BATCH_BYTES = 4096
 RX_BUFFERS = 16
