@@ -506,6 +506,8 @@ def test_a_robot_loop_blocked_in_a_channel_wakes_for_control_and_its_wake_ups_st
 def test_sessions_use_small_batches_and_still_carry_big_messages_and_held_samples(tmp_path):
     from node.transport.zenoh_bus import BATCH_BYTES, RX_BUFFERS
 
+    from .hosts import REPO
+
     conf = make_config("client")
     assert int(conf.get_json("transport/link/tx/batch_size")) == BATCH_BYTES < 65535
     assert int(conf.get_json("transport/link/rx/buffer_size")) == BATCH_BYTES * RX_BUFFERS
@@ -514,6 +516,10 @@ def test_sessions_use_small_batches_and_still_carry_big_messages_and_held_sample
     conf = make_config("client", file=own)
     assert int(conf.get_json("transport/link/tx/batch_size")) == 8192
     assert int(conf.get_json("transport/link/rx/buffer_size")) == BATCH_BYTES * RX_BUFFERS
+    # zenohd (the compose fleet's router) reads its file without make_config: the same values
+    docker = zenoh.Config.from_file(str(REPO / "broker-configs" / "docker.json5"))
+    assert int(docker.get_json("transport/link/tx/batch_size")) == BATCH_BYTES
+    assert int(docker.get_json("transport/link/rx/buffer_size")) == BATCH_BYTES * RX_BUFFERS
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     client = make_config("client", connect=[endpoint], connect_timeout_ms=30_000)
@@ -522,24 +528,22 @@ def test_sessions_use_small_batches_and_still_carry_big_messages_and_held_sample
         # subscription; the publisher waits for the token
         up = threading.Event()
         seen = a.liveliness().declare_subscriber("mrta/t/alive/*", lambda s: up.set(), history=True)
+        big = bytes(range(256)) * 1200  # 300 KB: many batches of 4 KB, reassembled
+        sent = [b"r%d" % i for i in range(RX_BUFFERS * 4)] + [big, b"last"]
         kept, complete = [], threading.Event()  # the samples kept: each holds its receive buffer
-        expected = RX_BUFFERS * 4 + 2
 
         def on_sample(sample) -> None:
             kept.append(sample)
-            if len(kept) == expected:
+            if len(kept) == len(sent):
                 complete.set()
 
         sub = b.declare_subscriber("mrta/t/air/1", on_sample)
         token = b.liveliness().declare_token("mrta/t/alive/1")
         assert up.wait(60)
         pub = a.declare_publisher("mrta/t/air/1", congestion_control=zenoh.CongestionControl.BLOCK)
-        big = bytes(range(256)) * 1200  # 300 KB: many batches of 4 KB, reassembled
-        sent = [b"r%d" % i for i in range(RX_BUFFERS * 4)] + [big, b"last"]
-        assert len(sent) == expected
         for data in sent:
             pub.put(data)
-        assert complete.wait(60), f"{len(kept)} of {expected} samples arrived"
+        assert complete.wait(60), f"{len(kept)} of {len(sent)} samples arrived"
         assert [x.payload.to_bytes() for x in kept] == sent
         for d in (token, seen, sub, pub):
             d.undeclare()
