@@ -156,10 +156,10 @@ def secure_config(robots: int, dictionary_file: str) -> dict:
         rules.append(_rule(f"robot{k}-own", "ingress", ["put"],
                            [f"{p}/{t}/{k}" for t in ("air", "rx", "event", "result", "plan", "cmd", "pose")]))
         rules.append(_rule(f"robot{k}-token", "ingress", ["liveliness_token"], [f"{p}/alive/robot/{k}"]))
-        rules.append(_rule(f"robot{k}-ack", "ingress", ["declare_subscriber"], [f"{p}/ack/{k}", f"{p}/pose/{k}", f"{p}/cmd/{k}"]))
+        rules.append(_rule(f"robot{k}-own-subs", "ingress", ["declare_subscriber"], [f"{p}/ack/{k}", f"{p}/pose/{k}", f"{p}/cmd/{k}"]))
         rules.append(_rule(f"robot{k}-history", "ingress", ["declare_queryable", "reply"], [f"{p}/history/{k}"]))
         subjects.append({"id": f"robot{k}", "usernames": [f"robot{k}"]})
-        policies.append({"rules": shared + [f"robot{k}-own", f"robot{k}-token", f"robot{k}-ack", f"robot{k}-history"],
+        policies.append({"rules": shared + [f"robot{k}-own", f"robot{k}-token", f"robot{k}-own-subs", f"robot{k}-history"],
                          "subjects": [f"robot{k}"]})
     return {
         "mode": "router",
