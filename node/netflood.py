@@ -14,8 +14,11 @@ netflood (Contiki, core/net/rime/netflood.c) on top of ipolite and a CSMA MAC:
   backoff with BE + 1 (up to ``max_be``), at most ``max_backoffs`` times, then the packet is
   dropped. Broadcasts get no acknowledgement and no retransmission.
 - Lookahead: a node promises no transmission before its next backoff expiry, its queued
-  packet's due time, interval/2 after now (the earliest a packet heard now could be forwarded),
-  or the next period; so idle ticks cost neighbours no waiting.
+  packet's due time, the soonest a packet heard from now on could be forwarded (interval/2 + 1
+  and the least of the next forward delays, read ahead: :meth:`Netflood._reception_lead`), or
+  the next period; so idle ticks cost neighbours no waiting. ``on_tick`` is also called at
+  every tick in which the node acts by itself (the period's last tick, the radio going off),
+  so what it does never depends on how far it could promise (a test calls it every tick).
 
 The application (:class:`FloodApp`) gives each node's own packet per period (or none) and
 takes what arrives.
@@ -25,9 +28,11 @@ from __future__ import annotations
 
 import random
 import struct
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from .asyncradio import frame_ticks
 from .radio import Outcome, Rx
 from .shim import Action
 from .wire import LISTEN, OFF, TX
@@ -105,6 +110,15 @@ class Netflood:
 
     def __init__(self, node: int, n_nodes: int, cfg: NetfloodConfig, app: FloodApp, rng: random.Random):
         self.node, self.n, self.cfg, self.app, self.rng = node, n_nodes, cfg, app, rng
+        self._period = cfg.period_ticks
+        self._half = cfg.ticks(cfg.interval_ms / 2)
+        # ipolite's forward delays come from a stream of their own, so that the next ones can be
+        # read ahead (_reception_lead): the shortest frame that is forwarded, and how many of
+        # the next delays can matter (a reception that many frames later comes too late)
+        self._lmin = frame_ticks(HEADER_BYTES, cfg.tick_us)
+        self._delays = random.Random(rng.getrandbits(64))
+        self._next_delays: deque[int] = deque(self._delays.randint(0, self._half)
+                                              for _ in range(self._half // self._lmin + 1))
         self.queued: Queued | None = None  # ipolite's one slot (forwards)
         self.own: Queued | None = None  # this node's own packet, due at its send time
         self.macq: list[Queued] = []  # handed to the MAC, waiting for it
@@ -115,13 +129,37 @@ class Netflood:
         self.busy_prev = False  # CCA: was the channel busy in the previous tick?
         self.quiet_since = 0
         self.round: int | None = None
+        self._lead: int | None = None  # (see _reception_lead; None: to be worked out again)
         self.stats: RoundStats | None = None
         self.events: list[dict] = []
         self.results: list[dict] = []
 
+    def _delay(self) -> int:
+        """The next forward's delay after interval/2: random(interval/2)."""
+        ahead = self._next_delays
+        ahead.append(self._delays.randint(0, self._half))
+        self._lead = None
+        return ahead.popleft()
+
+    def _reception_lead(self) -> int:
+        """The fewest ticks from a tick ``t`` to the transmission of a packet heard from ``t`` on,
+        given the forward delays drawn next: the m-th reception from ``t`` on that is forwarded
+        takes the m-th, and is decoded at least (m - 1) x Lmin ticks after ``t`` (a frame starts
+        after the one before was decoded, and one that is forwarded is at least a header
+        long); it is due 1 + interval/2 + its delay after that, and the MAC's backoff can only
+        add. Later receptions than those read ahead come too late to matter."""
+        if self._lead is None:
+            lmin = self._lmin
+            soonest = len(self._next_delays) * lmin
+            for m, d in enumerate(self._next_delays):
+                if m * lmin + d < soonest:
+                    soonest = m * lmin + d
+            self._lead = 1 + self._half + soonest
+        return self._lead
+
     # --- time -------------------------------------------------------------------------------
     def round_of(self, tick: int) -> int:
-        return tick // self.cfg.period_ticks
+        return tick // self._period
 
     def _start_round(self, r: int, tick: int) -> None:
         self.round = r
@@ -163,7 +201,7 @@ class Netflood:
     def on_tick(self, tick: int) -> Action:
         cfg = self.cfg
         r = self.round_of(tick)
-        next_round = (r + 1) * cfg.period_ticks
+        next_round = (r + 1) * self._period
         if r >= cfg.rounds:
             return Action(OFF, until=tick + 1)
         if self.round != r:
@@ -186,7 +224,13 @@ class Netflood:
                 self.quiet_since = tick
                 if m.packet.originator != self.node:
                     self.stats.forwarded += 1
-                return Action(TX, m.packet.frame())
+                frame = m.packet.frame()
+                if tick + frame_ticks(len(frame), cfg.tick_us) >= next_round:
+                    # the period's last tick goes by in this frame: the round ends with it
+                    self._finish(tick)
+                    self.queued = self.own = None
+                    self.macq = []
+                return Action(TX, frame)
             m.nb += 1
             if m.nb > cfg.max_backoffs:
                 self.mac = None
@@ -207,13 +251,23 @@ class Netflood:
             self.macq = []
             return Action(OFF, until=next_round)
         # the earliest this node could transmit: its backoff, its queued packet, or a packet heard
-        # from now on (forwarded interval/2 later at the soonest), or the next period
-        until = min(next_round, tick + max(1, cfg.ticks(cfg.interval_ms / 2)))
+        # from now on (_reception_lead), or the next period; and no later than the next tick in
+        # which this node acts by itself (the round's last tick, the radio going off when it
+        # stays quiet, the MAC taking the next packet after one it gave up on), so that what it
+        # does never depends on how far it could promise
+        until = min(next_round, tick + self._reception_lead())
         if self.mac is not None:
             until = min(until, self.mac.until)
+        elif self.macq:
+            until = tick + 1
         for q in (self.queued, self.own):
             if q is not None:
                 until = min(until, q.due)
+        if tick + 1 < next_round:
+            until = min(until, next_round - 1)
+        if self.mac is None and self.queued is None and self.own is None and not self.macq:
+            goes_quiet = max(self.stats.start + cfg.ticks(cfg.spread_ms), self.quiet_since + cfg.ticks(cfg.quiet_ms))
+            until = min(until, goes_quiet)
         return Action(LISTEN, until=max(until, tick + 1))
 
     def on_channel(self, tick: int, busy: bool) -> None:
@@ -246,9 +300,8 @@ class Netflood:
             if stale:
                 self.stats.stale_reforwards += 1
             self.last = key
-            half = self.cfg.ticks(self.cfg.interval_ms / 2)
-            self.queued = Queued(orig, seqno, hops + 1, out.frame[HEADER_BYTES:],
-                                 tick + 1 + half + self.rng.randint(0, half))
+            due = tick + 1 + self._half + self._delay()
+            self.queued = Queued(orig, seqno, hops + 1, out.frame[HEADER_BYTES:], due)
 
 
 class ChaosAppFlood:

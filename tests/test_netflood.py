@@ -6,10 +6,12 @@ import random
 from dataclasses import replace
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
 from node.netflood import Netflood, NetfloodConfig, Queued
-from node.radio import Outcome, RadioModel, Rx
+from node.radio import MAX_FRAME_BYTES, Outcome, RadioModel, Rx
 from node.wire import LISTEN, OFF, TX
 
 UDG = RadioModel()
@@ -145,6 +147,55 @@ def test_idle_nodes_promise_silence_ahead():
     assert any(x.kind == OFF for x in later)  # nothing heard for quiet_ms: radio off for the period
 
 
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32), start=st.integers(0, 60),
+       frames=st.lists(st.tuples(st.integers(0, 12), st.integers(0, 60)), min_size=1, max_size=40))
+def test_no_packet_heard_is_forwarded_before_the_promise(seed, start, frames):
+    """The promise of an idle listener (_reception_lead, read ahead from its next forward delays)
+    holds whatever it hears from then on: new packets of any length (a header at least),
+    decoded back to back or with gaps, each replacing the one queued before."""
+    cfg = NetfloodConfig()
+    p = Netflood(5, 25, cfg, Sink(), random.Random(seed))
+    a = p.on_tick(start)
+    assert a.kind == LISTEN
+    promise = start + p._reception_lead()
+    assert a.until <= promise
+    t = start - 1
+    for k, (gap, payload) in enumerate(frames):
+        frame = frame_of(k % 24 + (k % 24 >= 5), k // 24 + 1, 0, b"x" * payload)
+        # the next frame starts after this one was decoded, and takes its airtime
+        t = (t + 1 if k else start) + gap + frame_ticks(len(frame), cfg.tick_us) - 1
+        p.on_reception(t, rx(frame))
+        assert p.queued is not None and p.queued.due >= promise, (k, t, p.queued, promise)
+
+
+def test_the_promise_reaches_past_interval_half():
+    """Read-ahead delays promise more than interval/2 (the bound before): 1 + interval/2 + the
+    least of the next delays, each offset by the frames that would have to come before it."""
+    half = NetfloodConfig().ticks(NetfloodConfig().interval_ms / 2)
+    leads = [Netflood(5, 25, NetfloodConfig(), Sink(), random.Random(s))._reception_lead() for s in range(200)]
+    assert min(leads) >= 1 + half and sum(leads) / len(leads) > 1 + half + 5
+    assert max(leads) <= 1 + 2 * half + 1
+
+
+def test_a_period_shorter_than_the_floods_still_closes_every_round():
+    """A period too short for the radio to go quiet ends each round in its last tick, or at the
+    start of a frame of this robot's that runs through it (such a round used to be lost when
+    no call of the protocol fell on that tick)."""
+    from node.scenario import load
+    from node.transport import inproc
+
+    sc = load("scenarios/demo.toml").with_overrides(protocol="netflood")
+    sc = replace(sc, chaos=replace(sc.chaos, rounds=3, period_ms=400))
+    period = sc.netflood_config().period_ticks
+    for r in inproc.run(sc):
+        rounds = r.result()["rounds"]
+        assert [x["round"] for x in rounds] == [0, 1, 2]
+        assert all(period - frame_ticks(MAX_FRAME_BYTES, sc.chaos.slot_us) <= x["off_slot"] <= period - 1
+                   for x in rounds)
+        assert sum(x["off_slot"] == period - 1 for x in rounds) >= 1
+
+
 # --- on the shim, in-process ---------------------------------------------------------------------
 
 def _flood(originators):
@@ -274,3 +325,42 @@ def test_silent_stretches_taken_at_once_change_nothing(tmp_path, monkeypatch, na
     monkeypatch.setattr(Netflood, "quiet_listening", False)
     assert run() == stretched
     assert sum(1 for m in stretched if isinstance(m, tuple) and m[0] == "rx") > 0
+
+
+@pytest.mark.parametrize("name, radio, overrides, rounds", [
+    ("paper-static.toml", "", dict(strategy="dbta", tasks=20, protocol="netflood", seed=3), 3),
+    ("demo.toml", 'model = "logdistance"\nshadowing_sigma_db = 4.0\nloss_prob = 0.1',
+     dict(protocol="netflood", seed=5, robots=16), 2),
+])
+def test_what_a_robot_does_does_not_depend_on_how_far_it_promises(tmp_path, monkeypatch, name, radio, overrides,
+                                                                   rounds):
+    """Every reception, event and result is the same when each netflood robot promises only the
+    next tick (on_tick called in every tick) as with its read-ahead promise: the promise is
+    kept, and nothing the protocol does waits for a call that a longer promise would skip."""
+    import json
+    from pathlib import Path
+
+    from node.scenario import load
+    from node.transport import inproc
+    from node.wire import decode_rx
+
+    text = (Path(__file__).resolve().parent.parent / "scenarios" / name).read_text()
+    path = tmp_path / name
+    path.write_text(text.replace('model = "udg"', radio) if radio else text)
+    sc = load(path).with_overrides(**overrides)
+    sc = replace(sc, chaos=replace(sc.chaos, rounds=rounds))
+
+    def run() -> tuple:
+        out: dict = {}
+        robots = inproc.run(sc, sink=lambda topic, node, data: out.setdefault((topic, node), []).append(data))
+        rx = {k[1]: [e for d in v for e in decode_rx(d)[1]] for k, v in out.items() if k[0] == "rx"}
+        events = {k: v for k, v in out.items() if k[0] == "event"}
+        results = [{k: v for k, v in r.result().items() if k != "received"} for r in robots]
+        air = sum(len(v) for k, v in out.items() if k[0] == "air")
+        return (rx, events, json.dumps(results, sort_keys=True)), air
+
+    ahead, records = run()
+    monkeypatch.setattr(Netflood, "_reception_lead", lambda self: 1)
+    every_tick, records_every_tick = run()
+    assert every_tick == ahead
+    assert sum(len(v) for v in ahead[0].values()) > 0 and records_every_tick > 10 * records
