@@ -38,6 +38,7 @@ from .shim import Action
 from .wire import LISTEN, OFF, TX
 
 FRAME_TYPE = 0x4E
+READ_AHEAD = 32  # forward delays a listener reads ahead at most (with the defaults 26 can matter)
 _HDR = struct.Struct(">BHBB")  # type, originator, seqno, hops
 HEADER_BYTES = _HDR.size
 
@@ -118,7 +119,7 @@ class Netflood:
         self._lmin = frame_ticks(HEADER_BYTES, cfg.tick_us)
         self._delays = random.Random(rng.getrandbits(64))
         self._next_delays: deque[int] = deque(self._delays.randint(0, self._half)
-                                              for _ in range(self._half // self._lmin + 1))
+                                              for _ in range(min(READ_AHEAD, self._half // self._lmin + 1)))
         self.queued: Queued | None = None  # ipolite's one slot (forwards)
         self.own: Queued | None = None  # this node's own packet, due at its send time
         self.macq: list[Queued] = []  # handed to the MAC, waiting for it

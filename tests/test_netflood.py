@@ -149,12 +149,13 @@ def test_idle_nodes_promise_silence_ahead():
 
 @settings(max_examples=300, deadline=None)
 @given(seed=st.integers(0, 2**32), start=st.integers(0, 60),
+       interval_ms=st.one_of(st.just(32), st.integers(1, 100), st.just(60_000)),
        frames=st.lists(st.tuples(st.integers(0, 12), st.integers(0, 60)), min_size=1, max_size=40))
-def test_no_packet_heard_is_forwarded_before_the_promise(seed, start, frames):
+def test_no_packet_heard_is_forwarded_before_the_promise(seed, start, interval_ms, frames):
     """The promise of an idle listener (_reception_lead, read ahead from its next forward delays)
     holds whatever it hears from then on: new packets of any length (a header at least),
     decoded back to back or with gaps, each replacing the one queued before."""
-    cfg = NetfloodConfig()
+    cfg = NetfloodConfig(interval_ms=interval_ms)
     p = Netflood(5, 25, cfg, Sink(), random.Random(seed))
     a = p.on_tick(start)
     assert a.kind == LISTEN
