@@ -198,6 +198,13 @@ class Netflood:
                             "slot": tick - st.start, "complete": complete, **extra})
         self.stats = None
 
+    def _end_round(self, tick: int) -> None:
+        """The round's results, and nothing left to send: the radio is off for the rest of the
+        period."""
+        self._finish(tick)
+        self.mac = self.queued = self.own = None
+        self.macq = []
+
     # --- the protocol -------------------------------------------------------------------------
     def on_tick(self, tick: int) -> Action:
         cfg = self.cfg
@@ -208,7 +215,7 @@ class Netflood:
         if self.round != r:
             done = getattr(self.app, "finished", None)
             if done is not None and done(tick * cfg.tick_us):
-                return Action(OFF, until=cfg.rounds * cfg.period_ticks)
+                return Action(OFF, until=cfg.rounds * self._period)
             self._start_round(r, tick)
         if self.own is not None and self.own.due <= tick:
             self.macq.append(self.own)
@@ -227,10 +234,7 @@ class Netflood:
                     self.stats.forwarded += 1
                 frame = m.packet.frame()
                 if tick + frame_ticks(len(frame), cfg.tick_us) >= next_round:
-                    # the period's last tick goes by in this frame: the round ends with it
-                    self._finish(tick)
-                    self.queued = self.own = None
-                    self.macq = []
+                    self._end_round(tick)  # the period's last tick goes by in this frame
                 return Action(TX, frame)
             m.nb += 1
             if m.nb > cfg.max_backoffs:
@@ -241,15 +245,12 @@ class Netflood:
                 m.until = tick + 1 + self.rng.randint(0, (1 << m.be) - 1)
         # radio off once the window in which robots send their own packets is over and nothing
         # has been heard or sent for quiet_ms
-        quiet = (self.mac is None and self.queued is None and self.own is None and not self.macq
-                 and self.stats is not None
-                 and tick - self.stats.start >= cfg.ticks(cfg.spread_ms)
-                 and tick - self.quiet_since >= cfg.ticks(cfg.quiet_ms))
-        if self.stats is not None and (quiet or tick + 1 >= next_round):
-            self._finish(tick)  # radio off for the rest of the period
+        idle = self.mac is None and self.queued is None and self.own is None and not self.macq
+        if self.stats is not None:
+            goes_quiet = max(self.stats.start + cfg.ticks(cfg.spread_ms), self.quiet_since + cfg.ticks(cfg.quiet_ms))
+            if (idle and tick >= goes_quiet) or tick + 1 >= next_round:
+                self._end_round(tick)  # radio off for the rest of the period
         if self.stats is None:
-            self.mac = self.queued = self.own = None
-            self.macq = []
             return Action(OFF, until=next_round)
         # the earliest this node could transmit: its backoff, its queued packet, or a packet heard
         # from now on (_reception_lead), or the next period; and no later than the next tick in
@@ -266,8 +267,7 @@ class Netflood:
                 until = min(until, q.due)
         if tick + 1 < next_round:
             until = min(until, next_round - 1)
-        if self.mac is None and self.queued is None and self.own is None and not self.macq:
-            goes_quiet = max(self.stats.start + cfg.ticks(cfg.spread_ms), self.quiet_since + cfg.ticks(cfg.quiet_ms))
+        if idle:
             until = min(until, goes_quiet)
         return Action(LISTEN, until=max(until, tick + 1))
 
