@@ -30,7 +30,7 @@ def test_a_robot_without_connect_is_told_to_give_one():
 def test_a_robot_whose_router_is_not_there_is_told_so():
     port = free_port()
     _one_line_error(run_mrta("node", "--id", "0", "scenarios/demo.toml", "--connect", f"tcp/127.0.0.1:{port}",
-                          "--connect-timeout", "1"), f"no router answers at tcp/127.0.0.1:{port}")
+                             "--connect-timeout", "1"), f"no router answers at tcp/127.0.0.1:{port}")
 
 
 def test_a_router_whose_port_is_taken_is_told_so():
@@ -49,10 +49,10 @@ def test_a_wrong_password_is_told_apart_from_an_absent_router(tmp_path):
     conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
     with zenoh.open(conf):
         p = run_mrta("node", "--id", "0", "scenarios/demo.toml", "--connect", endpoint, "--connect-timeout", "2",
-                  "--user", "robot0", "--password", "wrong")
+                     "--user", "robot0", "--password", "wrong")
         _one_line_error(p, "refused the session: wrong --user/--password")
         p = run_mrta("record", "scenarios/demo.toml", "--connect", endpoint, "--connect-timeout", "2",
-                  "--run", "x", "--out", str(tmp_path / "x.mcap"))
+                     "--run", "x", "--out", str(tmp_path / "x.mcap"))
         _one_line_error(p, "refused the session: it wants a login")
 
 

@@ -298,24 +298,32 @@ def test_the_progress_of_an_asynchronous_allocation_never_counts_past_its_tasks(
     assert s["virtual_s"] == round(max(last_on, s["makespan_s"]), 6)  # ... the robots' driving counts too
 
 
-@pytest.mark.parametrize("name, radio, overrides", [
-    ("paper-static.toml", "", dict(strategy="dbta", tasks=40, protocol="netflood", seed=4)),
-    ("demo.toml", "", dict(protocol="netflood", seed=2)),
-    ("demo.toml", 'model = "logdistance"\nshadowing_sigma_db = 4.0\nloss_prob = 0.1',
-     dict(protocol="netflood", seed=9, robots=16)),
-])
-def test_silent_stretches_taken_at_once_change_nothing(tmp_path, monkeypatch, name, radio, overrides):
-    """The shim takes a netflood robot's silent listening ticks in stretches (quiet_listening);
-    every message published and every robot's result equal those of tick-by-tick listening."""
+LOSSY = 'model = "logdistance"\nshadowing_sigma_db = 4.0\nloss_prob = 0.1'  # in place of the udg model
+
+
+def _scenario(tmp_path, name: str, radio: str, overrides: dict):
+    """A scenario of scenarios/, its radio model replaced by ``radio`` (if any), overridden."""
     from pathlib import Path
 
     from node.scenario import load
-    from node.transport import inproc
 
     text = (Path(__file__).resolve().parent.parent / "scenarios" / name).read_text()
     path = tmp_path / name
     path.write_text(text.replace('model = "udg"', radio) if radio else text)
-    sc = load(path).with_overrides(**overrides)
+    return load(path).with_overrides(**overrides)
+
+
+@pytest.mark.parametrize("name, radio, overrides", [
+    ("paper-static.toml", "", dict(strategy="dbta", tasks=40, protocol="netflood", seed=4)),
+    ("demo.toml", "", dict(protocol="netflood", seed=2)),
+    ("demo.toml", LOSSY, dict(protocol="netflood", seed=9, robots=16)),
+])
+def test_silent_stretches_taken_at_once_change_nothing(tmp_path, monkeypatch, name, radio, overrides):
+    """The shim takes a netflood robot's silent listening ticks in stretches (quiet_listening);
+    every message published and every robot's result equal those of tick-by-tick listening."""
+    from node.transport import inproc
+
+    sc = _scenario(tmp_path, name, radio, overrides)
 
     def run() -> list:
         out: list = []
@@ -330,8 +338,7 @@ def test_silent_stretches_taken_at_once_change_nothing(tmp_path, monkeypatch, na
 
 @pytest.mark.parametrize("name, radio, overrides, rounds", [
     ("paper-static.toml", "", dict(strategy="dbta", tasks=20, protocol="netflood", seed=3), 3),
-    ("demo.toml", 'model = "logdistance"\nshadowing_sigma_db = 4.0\nloss_prob = 0.1',
-     dict(protocol="netflood", seed=5, robots=16), 2),
+    ("demo.toml", LOSSY, dict(protocol="netflood", seed=5, robots=16), 2),
 ])
 def test_what_a_robot_does_does_not_depend_on_how_far_it_promises(tmp_path, monkeypatch, name, radio, overrides,
                                                                    rounds):
@@ -339,16 +346,11 @@ def test_what_a_robot_does_does_not_depend_on_how_far_it_promises(tmp_path, monk
     next tick (on_tick called in every tick) as with its read-ahead promise: the promise is
     kept, and nothing the protocol does waits for a call that a longer promise would skip."""
     import json
-    from pathlib import Path
 
-    from node.scenario import load
     from node.transport import inproc
     from node.wire import decode_rx
 
-    text = (Path(__file__).resolve().parent.parent / "scenarios" / name).read_text()
-    path = tmp_path / name
-    path.write_text(text.replace('model = "udg"', radio) if radio else text)
-    sc = load(path).with_overrides(**overrides)
+    sc = _scenario(tmp_path, name, radio, overrides)
     sc = replace(sc, chaos=replace(sc.chaos, rounds=rounds))
 
     def run() -> tuple:
