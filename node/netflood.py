@@ -15,8 +15,11 @@ netflood (Contiki, core/net/rime/netflood.c) on top of ipolite and a CSMA MAC:
   dropped. Broadcasts get no acknowledgement and no retransmission.
 - Lookahead: a node promises no transmission before its next backoff expiry, its queued
   packet's due time, the soonest a packet heard from now on could be forwarded (interval/2 + 1
-  and the least of the next forward delays, read ahead: :meth:`Netflood._reception_lead`), or
-  the next period; so idle ticks cost neighbours no waiting. ``on_tick`` is also called at
+  and the least of the next forward delays, read ahead: :meth:`Netflood._reception_lead`,
+  counted from the first tick in which a frame could be decoded, which the shim gives from
+  the neighbours' records), or the next period; so idle ticks cost neighbours no waiting. An
+  idle listener's promise ends on a multiple of interval/2 + the shortest frame's airtime, so
+  that neighbours' promises end together. ``on_tick`` is also called at
   every tick in which the node acts by itself (the period's last tick, the radio going off),
   so what it does never depends on how far it could promise (a test calls it every tick).
 
@@ -116,7 +119,10 @@ class Netflood:
         # ipolite's forward delays come from a stream of their own, so that the next ones can be
         # read ahead (_reception_lead): the shortest frame that is forwarded, and how many of
         # the next delays can matter (a reception that many frames later comes too late)
-        self._lmin = frame_ticks(HEADER_BYTES, cfg.tick_us)
+        self._lmin = self.min_frame_ticks = frame_ticks(HEADER_BYTES, cfg.tick_us)
+        # the least lead from the tick a frame may start to a forward of what it carries (the
+        # frame's last tick, then 1 + interval/2): promises end on multiples of it (on_tick)
+        self._grid = self._half + self._lmin
         self._delays = random.Random(rng.getrandbits(64))
         self._next_delays: deque[int] = deque(self._delays.randint(0, self._half)
                                               for _ in range(min(READ_AHEAD, self._half // self._lmin + 1)))
@@ -206,7 +212,7 @@ class Netflood:
         self.macq = []
 
     # --- the protocol -------------------------------------------------------------------------
-    def on_tick(self, tick: int) -> Action:
+    def on_tick(self, tick: int, first_decode: int | None = None) -> Action:
         cfg = self.cfg
         r = self.round_of(tick)
         next_round = (r + 1) * self._period
@@ -257,7 +263,15 @@ class Netflood:
         # which this node acts by itself (the round's last tick, the radio going off when it
         # stays quiet, the MAC taking the next packet after one it gave up on), so that what it
         # does never depends on how far it could promise
-        until = min(next_round, tick + self._reception_lead())
+        # A packet is heard in the last tick of its frame: no sooner than first_decode, which
+        # the shim works out from the neighbours' records (None: this tick). The promise is cut
+        # down to a multiple of the least lead (_grid): idle listeners then promise up to the
+        # same ticks and publish together, so that a robot gets its neighbours' records of an
+        # exchange at once (over Zenoh, one wake-up for them all instead of one each)
+        until = max(tick, first_decode or 0) + self._reception_lead()
+        if until - until % self._grid > tick:
+            until -= until % self._grid
+        until = min(next_round, until)
         if self.mac is not None:
             until = min(until, self.mac.until)
         elif self.macq:

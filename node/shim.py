@@ -19,6 +19,10 @@ Rules (DESIGN.md section 3):
   minus those of senders whose link to this node a scripted partition cuts at that tick.
 - A neighbour that dies stops being waited for beyond the ticks its records already covered.
 - Radio-on time is every tick spent in TX or LISTEN.
+- An asynchronous protocol that declares ``min_frame_ticks`` (it acts only on frames at least
+  that long) gets, with each ``on_tick``, the first tick in which it could decode such a frame:
+  from the frames its neighbours' records hold and where those records end. It may promise
+  from there on; what it does must not depend on how far it promises.
 - With ``radio.mobility = "follow"`` (:meth:`RadioShim.follow`) the node's position is its
   robot's at the start of each round, records never span two rounds (an OFF stretch is cut into
   one record per round, each with that round's position), and the nodes it waits for in a
@@ -52,7 +56,7 @@ class Action(NamedTuple):
 
 
 class SlotProtocol(Protocol):
-    def on_tick(self, tick: int) -> Action: ...
+    def on_tick(self, tick: int) -> Action: ...  # (asynchronous, with min_frame_ticks: (tick, first_decode))
     def on_reception(self, tick: int, outcome: Outcome) -> None: ...
 
 
@@ -97,6 +101,10 @@ class RadioShim:
             self._rx = AsyncReceiver(model, seed, node, pos)
             self._frames: dict[int, list] = {j: [] for j in neighbours}  # neighbour -> AirFrames on air
             self.cca_threshold_dbm = getattr(getattr(protocol, "cfg", None), "cca_threshold_dbm", -77.0)
+        # a protocol that only ever acts on frames of at least min_frame_ticks is told, with each
+        # call of on_tick, the first tick in which it could decode one (_first_decode)
+        self._min_frame = getattr(protocol, "min_frame_ticks", None) if self.asynchronous else None
+        self._rx_bound = self._min_frame is not None
         self._ahead: dict[int, dict[int, AirRecord]] = {}  # neighbour -> records past a gap, by tick
         self.gaps: dict[int, int] = {}  # neighbour -> first tick missing before records we hold
         self.duplicates = 0
@@ -334,6 +342,20 @@ class RadioShim:
         self.protocol.on_channel(end - 1, False)
         return n
 
+    def _first_decode(self, t: int) -> int:
+        """The first tick from ``t`` on in which this node could decode a frame of at least
+        ``min_frame_ticks``: the last tick of a frame it holds (on the air, or starting later in
+        a neighbour's records), or of one starting where a live neighbour's records end."""
+        if self.fixes is not None:  # (moving radios: whom a node hears changes; not worked out)
+            return t
+        cover = self.cover
+        first = min([cover[j] for j in self.live] or [HORIZON_END]) + self._min_frame - 1
+        for frames in self._frames.values():
+            for f in frames:
+                if t < f.end <= first:
+                    first = f.end - 1
+        return max(t, first)
+
     # --- the loop ----------------------------------------------------------------------------
     def step(self) -> bool:
         """Advance as far as the records at hand allow; True if anything happened."""
@@ -357,7 +379,10 @@ class RadioShim:
                     self.pace(self.tick)
                 if self.fixes is not None:
                     self._enter(self.tick)
-                a = self.protocol.on_tick(self.tick)
+                if self._rx_bound:
+                    a = self.protocol.on_tick(self.tick, self._first_decode(self.tick))
+                else:
+                    a = self.protocol.on_tick(self.tick)
                 until = min(max(a.until, self.tick + 1), self.end_tick)
                 if self.fixes is not None and a.kind != OFF:  # listening stays in its round
                     until = min(until, self.round_start(self._e + 1))

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
 from node.netflood import Netflood, NetfloodConfig, Queued
 from node.radio import MAX_FRAME_BYTES, Outcome, RadioModel, Rx
+from node.shim import RadioShim
 from node.wire import LISTEN, OFF, TX
 
 UDG = RadioModel()
@@ -148,26 +149,63 @@ def test_idle_nodes_promise_silence_ahead():
 
 
 @settings(max_examples=300, deadline=None)
-@given(seed=st.integers(0, 2**32), start=st.integers(0, 60),
+@given(seed=st.integers(0, 2**32), start=st.integers(0, 60), later=st.one_of(st.none(), st.integers(0, 200)),
        interval_ms=st.one_of(st.just(32), st.integers(1, 100), st.just(60_000)),
        frames=st.lists(st.tuples(st.integers(0, 12), st.integers(0, 60)), min_size=1, max_size=40))
-def test_no_packet_heard_is_forwarded_before_the_promise(seed, start, interval_ms, frames):
-    """The promise of an idle listener (_reception_lead, read ahead from its next forward delays)
-    holds whatever it hears from then on: new packets of any length (a header at least),
-    decoded back to back or with gaps, each replacing the one queued before."""
+def test_no_packet_heard_is_forwarded_before_the_promise(seed, start, later, interval_ms, frames):
+    """The promise of an idle listener (_reception_lead, read ahead from its next forward delays,
+    counted from the first tick a frame can be decoded in, and cut down to its grid) holds
+    whatever it hears from then on: new packets of any length (a header at least), decoded back
+    to back or with gaps, each replacing the one queued before."""
     cfg = NetfloodConfig(interval_ms=interval_ms)
     p = Netflood(5, 25, cfg, Sink(), random.Random(seed))
-    a = p.on_tick(start)
+    first = start if later is None else start + later  # the shim's first_decode (None: this tick)
+    a = p.on_tick(start, None if later is None else first)
     assert a.kind == LISTEN
-    promise = start + p._reception_lead()
+    promise = first + p._reception_lead()
     assert a.until <= promise
-    t = start - 1
+    t = first
     for k, (gap, payload) in enumerate(frames):
         frame = frame_of(k % 24 + (k % 24 >= 5), k // 24 + 1, 0, b"x" * payload)
-        # the next frame starts after this one was decoded, and takes its airtime
-        t = (t + 1 if k else start) + gap + frame_ticks(len(frame), cfg.tick_us) - 1
+        # the first is decoded from ``first`` on; each next frame starts after the one before
+        # was decoded, and takes its airtime
+        t = t + gap if k == 0 else t + 1 + gap + frame_ticks(len(frame), cfg.tick_us) - 1
         p.on_reception(t, rx(frame))
         assert p.queued is not None and p.queued.due >= promise, (k, t, p.queued, promise)
+
+
+def test_idle_listeners_promise_up_to_the_same_ticks():
+    """Whatever their next forward delays, idle listeners called in the same tick of the grid
+    (interval/2 + a header's airtime), each told a frame could be decoded in the next tick at
+    the soonest, all promise up to the next tick of the grid: over Zenoh their records then
+    arrive together."""
+    cfg = NetfloodConfig()
+    grid = cfg.ticks(cfg.interval_ms / 2) + frame_ticks(5, cfg.tick_us)
+    for t in (grid * 3, grid * 20):
+        ends = {Netflood(k, 25, cfg, Sink(), random.Random(k)).on_tick(t, t + 1).until for k in range(40)}
+        assert ends == {t + grid}, ends
+    # off the grid (after a frame of its own, say), the next tick of the grid
+    assert {Netflood(k, 25, cfg, Sink(), random.Random(k)).on_tick(grid * 3 + 7, grid * 3 + 8).until
+            for k in range(40)} == {grid * 4}
+
+
+def test_the_shim_says_when_a_frame_can_be_decoded_at_the_soonest():
+    """first_decode: the last tick of a frame held (one on the air now), or of the shortest frame
+    that starts where a live neighbour's records end."""
+    from node.wire import AirRecord
+
+    p = nf()
+    shim = RadioShim(0, (0.0, 0.0), 0.0, [1, 2], UDG, 1, 320, 10_000, p)
+    frame = frame_of(3, 1, 0, b"x" * 20)  # 25 bytes: 4 ticks on air
+    assert frame_ticks(len(frame), 320) == 4 and p.min_frame_ticks == 2
+    for r in (AirRecord(1, 0, 100, LISTEN, None, 5.0, 0.0, 0.0), AirRecord(2, 0, 10, LISTEN, None, 0.0, 5.0, 0.0),
+              AirRecord(2, 10, 40, TX, frame, 0.0, 5.0, 0.0)):
+        assert shim.offer(r) is None
+    assert shim._first_decode(5) == 13  # node 2's frame, ticks 10-13
+    assert shim._first_decode(14) == 41  # node 2 silent up to 40, then a frame of 2 ticks at least
+    shim.lost(2)
+    assert shim._first_decode(14) == 101  # node 1's records alone
+    assert shim._first_decode(200) == 200
 
 
 def test_the_promise_reaches_past_interval_half():
@@ -343,8 +381,9 @@ def test_silent_stretches_taken_at_once_change_nothing(tmp_path, monkeypatch, na
 def test_what_a_robot_does_does_not_depend_on_how_far_it_promises(tmp_path, monkeypatch, name, radio, overrides,
                                                                    rounds):
     """Every reception, event and result is the same when each netflood robot promises only the
-    next tick (on_tick called in every tick) as with its read-ahead promise: the promise is
-    kept, and nothing the protocol does waits for a call that a longer promise would skip."""
+    next tick (on_tick called in every tick, the shim's first_decode left out) as with its
+    read-ahead promise from first_decode on, cut to the grid: the promise is kept, and nothing
+    the protocol does waits for a call that a longer promise would skip."""
     import json
 
     from node.transport import inproc
@@ -364,6 +403,7 @@ def test_what_a_robot_does_does_not_depend_on_how_far_it_promises(tmp_path, monk
 
     ahead, records = run()
     monkeypatch.setattr(Netflood, "_reception_lead", lambda self: 1)
+    monkeypatch.setattr(RadioShim, "_first_decode", lambda self, t: t)
     every_tick, records_every_tick = run()
     assert every_tick == ahead
     assert sum(len(v) for v in ahead[0].values()) > 0 and records_every_tick > 10 * records
