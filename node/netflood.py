@@ -267,8 +267,8 @@ class Netflood:
         # the shim works out from the neighbours' records (None: this tick). The promise is cut
         # down to a multiple of the least lead (_grid): idle listeners then promise up to the
         # same ticks and publish together, so that a robot gets its neighbours' records of an
-        # exchange at once (over Zenoh, one wake-up for them all instead of one each)
-        until = max(tick, first_decode or 0) + self._reception_lead()
+        # exchange at once (over Zenoh, with one wake-up rather than one for each)
+        until = (tick if first_decode is None else max(tick, first_decode)) + self._reception_lead()
         if until - until % self._grid > tick:
             until -= until % self._grid
         until = min(next_round, until)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from node.asyncradio import AirFrame, AsyncReceiver, frame_ticks
-from node.netflood import Netflood, NetfloodConfig, Queued
+from node.netflood import HEADER_BYTES, Netflood, NetfloodConfig, Queued
 from node.radio import MAX_FRAME_BYTES, Outcome, RadioModel, Rx
 from node.shim import RadioShim
 from node.wire import LISTEN, OFF, TX
@@ -180,7 +180,7 @@ def test_idle_listeners_promise_up_to_the_same_ticks():
     the soonest, all promise up to the next tick of the grid: over Zenoh their records then
     arrive together."""
     cfg = NetfloodConfig()
-    grid = cfg.ticks(cfg.interval_ms / 2) + frame_ticks(5, cfg.tick_us)
+    grid = cfg.ticks(cfg.interval_ms / 2) + frame_ticks(HEADER_BYTES, cfg.tick_us)
     for t in (grid * 3, grid * 20):
         ends = {Netflood(k, 25, cfg, Sink(), random.Random(k)).on_tick(t, t + 1).until for k in range(40)}
         assert ends == {t + grid}, ends
