@@ -104,7 +104,6 @@ class RadioShim:
         # a protocol that only ever acts on frames of at least min_frame_ticks is told, with each
         # call of on_tick, the first tick in which it could decode one (_first_decode)
         self._min_frame = getattr(protocol, "min_frame_ticks", None) if self.asynchronous else None
-        self._rx_bound = self._min_frame is not None
         self._ahead: dict[int, dict[int, AirRecord]] = {}  # neighbour -> records past a gap, by tick
         self.gaps: dict[int, int] = {}  # neighbour -> first tick missing before records we hold
         self.duplicates = 0
@@ -379,7 +378,7 @@ class RadioShim:
                     self.pace(self.tick)
                 if self.fixes is not None:
                     self._enter(self.tick)
-                if self._rx_bound:
+                if self._min_frame is not None:
                     a = self.protocol.on_tick(self.tick, self._first_decode(self.tick))
                 else:
                     a = self.protocol.on_tick(self.tick)
