@@ -10,6 +10,7 @@ under Cooja; olafland/chaos: N_TX_COMPLETE = 5, 3..7-slot timeout, 2 s period).
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from bisect import bisect_right
@@ -72,11 +73,14 @@ class ScenarioError(ValueError):
     """A scenario that cannot be used: names the file, the field and what was expected."""
 
     def __init__(self, source: str, field_name: str, expected: str, got: Any = None, *, has_got: bool = True):
-        self.source, self.field, self.expected = source, field_name, expected
+        self.source, self.field, self.expected, self.got, self.has_got = source, field_name, expected, got, has_got
         msg = f"{source}: {field_name}: expected {expected}"
         if has_got:
             msg += f", got {got!r}"
         super().__init__(msg)
+
+    def __reduce__(self):  # (pickled whole: a sweep's worker process raises it to the parent)
+        return (functools.partial(ScenarioError, has_got=self.has_got), (self.source, self.field, self.expected, self.got))
 
 
 @dataclass(frozen=True)
@@ -237,24 +241,31 @@ class Scenario:
                 raise ScenarioError("--strategy", "allocation.strategy", f"one of {', '.join(STRATEGIES)}", strategy)
             s = replace(s, allocation=replace(s.allocation, strategy=strategy))
         if tasks is not None:
-            if tasks < 0:
-                raise ScenarioError("--tasks", "tasks.count", "an integer >= 0", tasks)
-            s = replace(s, tasks=replace(s.tasks, count=int(tasks)))
+            s = replace(s, tasks=replace(s.tasks, count=_option("--tasks", "tasks", "count", tasks)))
         if pattern is not None:
             if pattern not in PATTERNS:
                 raise ScenarioError("--pattern", "tasks.pattern", f"one of {', '.join(PATTERNS)}", pattern)
             s = replace(s, tasks=replace(s.tasks, pattern=pattern))
         s = _apply_allocation(s)
         if seed is not None:
-            s = replace(s, seed=int(seed))
+            s = replace(s, seed=_option("--seed", "scenario", "seed", seed))
         if robots is not None:
-            if robots < 1:
-                raise ScenarioError("--robots", "robots.count", "a positive integer", robots)
+            robots = _option("--robots", "robots", "count", robots)
             if s.robots.layout == "explicit" and robots != len(s.robots.positions_m):
                 raise ScenarioError(s.source, "robots.count",
                                     f"{len(s.robots.positions_m)} (the number of explicit positions_m)", robots)
-            s = replace(s, robots=replace(s.robots, count=int(robots)))
-        _check_cross(s)
+            s = replace(s, robots=replace(s.robots, count=robots))
+        try:
+            _check_cross(s)
+        except ScenarioError as e:  # (a limit the option's value broke: said of the option, not of the file)
+            given = {"robots.count": ("--robots", robots), "tasks.count": ("--tasks", tasks),
+                     "allocation.strategy": ("--strategy", strategy), "allocation.layout": ("--robots", robots),
+                     "scenario.protocol": ("--protocol", protocol), "radio.mobility": ("--mobility", mobility)}
+            opt, value = given.get(e.field, (None, None))
+            if value is None or e.source != s.source:
+                raise
+            raise ScenarioError(f"{opt} {value} (with {s.source})", e.field, e.expected, e.got,
+                                has_got=e.has_got) from None
         return s
 
     # --- topology -------------------------------------------------------------------------
@@ -398,7 +409,7 @@ def _list(v: Any) -> list:
 
 
 SCHEMA: dict[str, dict[str, Check]] = {
-    "scenario": {"name": _str(), "description": _str(), "seed": _int(0), "protocol": _str(PROTOCOLS)},
+    "scenario": {"name": _str(), "description": _str(), "seed": _int(0, 2**64 - 1), "protocol": _str(PROTOCOLS)},
     "netflood": {
         "interval_ms": _int(1, 60_000), "hops_max": _int(1, 255), "min_be": _int(0, 8), "max_be": _int(0, 8),
         "max_backoffs": _int(0, 16), "cca_threshold_dbm": _float(-130, 0, "dBm"), "spread_ms": _int(0, 3_600_000),
@@ -429,7 +440,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
     "allocation": {
         "strategy": _str(STRATEGIES), "bids": _int(1, 5), "layout": _str(LAYOUT_NAMES),
         "rule": _str(("algorithm2", "all_wins")), "initiator_bids": _int(1, 5),
-        "speed_mps": _float(0, 1000, unit="m/s", strict=True), "max_rounds": _int(1, 100_000),
+        "speed_mps": _float(0.001, 1000, unit="m/s"), "max_rounds": _int(1, 100_000),
         "repool_rounds": _int(1, 1000), "passes": _int(1, 8), "refine_iterations": _int(0, 100_000),
     },
     "membership": {"enabled": _bool, "suspect_rounds": _int(1, 1000), "isolation_rounds": _int(1, 1000),
@@ -440,6 +451,14 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "timeout_min_slots": _int(1, 1000), "timeout_max_slots": _int(1, 1000), "initiator": _int(0),
     },
 }
+
+
+def _option(option: str, section: str, key: str, value: Any) -> Any:
+    """A command-line override checked as the scenario file's field would be."""
+    try:
+        return SCHEMA[section][key](value)
+    except ValueError as e:
+        raise ScenarioError(option, f"{section}.{key}", str(e), value) from None
 
 
 def _section(source: str, data: dict, name: str) -> dict:
@@ -504,6 +523,25 @@ def _check_cross(s: Scenario) -> None:
         if s.tasks.arrivals_s and len(s.tasks.arrivals_s) != len(s.tasks.positions_m):
             raise ScenarioError(src, "tasks.arrivals_s", f"{len(s.tasks.positions_m)} arrival times (one per position)",
                                 len(s.tasks.arrivals_s))
+        if s.tasks.pattern == "explicit":
+            if s.tasks.count == 0:
+                raise ScenarioError(src, "tasks.file" if s.tasks.file else "tasks.positions_m",
+                                    "at least one task when allocation.strategy is set", 0)
+            last_s = (c.round_start_tick(c.rounds - 1) * c.slot_us) / 1e6
+            late = [t for t in s.task_list() if t.arrival_us / 1e6 > last_s]
+            if late:
+                raise ScenarioError(src, "tasks.file" if s.tasks.file else "tasks.arrivals_s",
+                                    f"arrivals before the last round starts ({last_s:g} s: allocation.max_rounds "
+                                    f"{c.rounds} of {c.period_ms} ms)", late[0].arrival_us / 1e6)
+    if (s.tasks.positions_m or s.tasks.file) and s.tasks.pattern != "explicit":
+        raise ScenarioError(src, "tasks.positions_m" if s.tasks.positions_m else "tasks.file",
+                            "no positions or file unless pattern = 'explicit'", has_got=False)
+    nf = s.netflood
+    if any(k >= r.count for k in nf.originators):
+        raise ScenarioError(src, "netflood.originators", f"robot ids below robots.count ({r.count})",
+                            list(nf.originators))
+    if nf.max_be < nf.min_be:
+        raise ScenarioError(src, "netflood.max_be", f"a value >= min_be ({nf.min_be})", nf.max_be)
     if s.protocol == "chaos":
         _check_frames(s)
     if s.faults:
@@ -515,10 +553,16 @@ def _check_cross(s: Scenario) -> None:
         except ValueError as e:
             field_name, expected, got = e.args[0]
             raise ScenarioError(src, field_name, expected, got) from None
+    if s.protocol == "netflood" and s.allocation.strategy != "none" and s.allocation.kind in ("aata", "pdbta", "rdbta"):
+        raise ScenarioError(src, "allocation.strategy", "dbta or ibta with protocol netflood (asyn-DBTA: "
+                            f"{s.allocation.kind.upper()} over netflood is not built)", s.allocation.strategy)
     if radio.mobility == "follow" and s.protocol != "chaos":
         raise ScenarioError(src, "radio.mobility", "'fixed' with protocol netflood (moving radios are built for "
                             "Chaos runs)", radio.mobility)
     period_slots = c.period_us // c.slot_us
+    if period_slots <= 2:
+        raise ScenarioError(src, "chaos.period_ms", f"a period of more than 2 slots of {c.slot_us} us "
+                            f"(chaos.slot_us)", c.period_ms)
     if c.max_slots >= period_slots:
         raise ScenarioError(src, "chaos.max_slots", f"fewer than the {period_slots} slots of one period", c.max_slots)
 
@@ -579,8 +623,8 @@ def _robot_file(source: str, name: str) -> tuple[tuple[float, float], ...]:
         data = json.loads(path.read_text())
         if isinstance(data, dict):
             data = data["robots"]
-        return _points([list(p)[:2] for p in data])
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        return _points(data)
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as e:
         raise ScenarioError(source, "robots.file", "a readable JSON list of [x, y] robot positions", str(e)) from None
 
 
@@ -622,7 +666,7 @@ def parse(text: str, source: str = "<string>") -> Scenario:
     if s.tasks.pattern == "explicit":
         try:
             n = len(s.task_list())
-        except (OSError, ValueError, KeyError, TypeError, IndexError) as e:
+        except (OSError, ValueError, KeyError, TypeError, IndexError, RecursionError) as e:
             raise ScenarioError(source, "tasks.file", "a readable JSON list of [x, y] or [x, y, arrival_s] "
                                 "(or {\"tasks\": [{\"x_m\", \"y_m\", \"arrival_s\"}]})", str(e)) from None
         s = replace(s, tasks=replace(s.tasks, count=n))
@@ -633,7 +677,7 @@ def parse(text: str, source: str = "<string>") -> Scenario:
 def load(path: str | Path) -> Scenario:
     p = Path(path)
     try:
-        text = p.read_bytes().decode("utf-8")
+        text = p.read_bytes().decode("utf-8").removeprefix("\ufeff")  # (a BOM: saved by a Windows editor)
     except OSError as e:
         raise ScenarioError(str(p), "(file)", "a readable TOML file", e.strerror, ) from None
     except UnicodeDecodeError as e:

@@ -71,13 +71,21 @@ def load_explicit(cfg: TasksConfig, base: Path | None) -> tuple[list[tuple[float
         path = base / path
     data = json.loads(path.read_text())
     if isinstance(data, dict):
-        data = data.get("tasks", [])
+        if set(data) != {"tasks"}:
+            raise ValueError(f"an object with one key, 'tasks', got keys {sorted(data)}")
+        data = data["tasks"]
+    if not isinstance(data, list):
+        raise ValueError(f"a list of tasks, got {type(data).__name__}")
     pos, arr = [], []
     for i, item in enumerate(data):
         if isinstance(item, dict):
+            if not {"x_m", "y_m"} <= set(item) <= {"x_m", "y_m", "arrival_s"}:
+                raise ValueError(f"task {i}: keys x_m, y_m and (optional) arrival_s, got {sorted(item)}")
             x, y, a = item["x_m"], item["y_m"], item.get("arrival_s", 0.0)
-        else:
+        elif isinstance(item, list) and len(item) in (2, 3):
             x, y, a = item[0], item[1], (item[2] if len(item) > 2 else 0.0)
+        else:
+            raise ValueError(f"task {i}: [x, y] or [x, y, arrival_s], got {item!r}")
         for name, v, lo, hi in (("x_m", x, -1e6, 1e6), ("y_m", y, -1e6, 1e6), ("arrival_s", a, 0.0, 1e7)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"task {i}: {name} {v!r} is not a number in {lo:g}..{hi:g}")

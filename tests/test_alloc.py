@@ -404,8 +404,6 @@ def test_extensions_reallocate_a_dead_robots_tasks(strategy):
 
 @pytest.mark.parametrize("strategy", ["pdbta", "rdbta"])
 def test_extensions_over_netflood_are_refused(strategy):
-    from node.robot import Robot
-
-    sc = load("scenarios/line.toml").with_overrides(protocol="netflood", strategy=strategy, tasks=4)
-    with pytest.raises(ValueError, match=f"{strategy.upper()} over netflood is not built"):
-        Robot(sc, 0)
+    # by the scenario, so that a run or a sweep's cell is refused before anything starts
+    with pytest.raises(ValueError, match=f"--strategy {strategy} .*{strategy.upper()} over netflood is not built"):
+        load("scenarios/line.toml").with_overrides(protocol="netflood", strategy=strategy, tasks=4)

@@ -91,6 +91,20 @@ BAD = {
     "timeout window reversed": ("[chaos]\ntimeout_min_slots = 7\ntimeout_max_slots = 3\n",
                                 "chaos.timeout_max_slots"),
     "max_slots beyond a period": ("[chaos]\nslot_us = 4000\nperiod_ms = 100\nmax_slots = 26\n", "chaos.max_slots"),
+    "a period of a slot": ("[chaos]\nslot_us = 4000\nperiod_ms = 1\n", "chaos.period_ms"),
+    "seed beyond 64 bits": ("[scenario]\nseed = 18446744073709551619\n", "scenario.seed"),
+    "fault time past any run": ('[[faults]]\nkind = "kill"\nrobot = 1\nat_s = 1e303\n', "faults[0].at_s"),
+    "speed of nearly nothing": ("[allocation]\nspeed_mps = 1e-308\n", "allocation.speed_mps"),
+    "netflood originator not a robot": ('[scenario]\nprotocol = "netflood"\n[robots]\ncount = 4\n'
+                                        '[netflood]\noriginators = [4]\n', "netflood.originators"),
+    "backoff exponents reversed": ("[netflood]\nmin_be = 5\nmax_be = 1\n", "netflood.max_be"),
+    "task positions without explicit pattern": ('[tasks]\ncount = 2\npositions_m = [[0, 0], [1, 1]]\n',
+                                                "tasks.positions_m"),
+    "a task arriving after the last round": ('[allocation]\nstrategy = "dbta"\nmax_rounds = 10\n[tasks]\n'
+                                             'pattern = "explicit"\npositions_m = [[0, 0], [1, 1]]\n'
+                                             'arrivals_s = [0, 100]\n', "tasks.arrivals_s"),
+    "PDBTA over netflood": ('[scenario]\nprotocol = "netflood"\n[allocation]\nstrategy = "pdbta"\n[tasks]\n'
+                            'count = 4\n', "allocation.strategy"),
 }
 
 
@@ -107,6 +121,52 @@ def test_bad_scenarios_raise_an_error_naming_file_and_field(tmp_path, case):
     msg = str(e)
     assert msg.startswith(f"{p}: {field}: expected "), msg
     assert e.expected and e.expected in msg
+
+
+@pytest.mark.parametrize("section, data, says", [
+    ("tasks", "{}", "an object with one key, 'tasks'"),
+    ("tasks", '{"taks": [[0, 0]]}', "an object with one key, 'tasks'"),
+    ("tasks", "[]", "at least one task"),
+    ("tasks", "[[1, 2, 3, 4, 5]]", "task 0: [x, y] or [x, y, arrival_s]"),
+    ("tasks", '[{"x_m": 1, "y_m": 2, "arival_s": 3}]', "task 0: keys x_m, y_m"),
+    ("tasks", "[" * 100_000 + "]" * 100_000, "recursion"),
+    ("robots", "[[0, 0], [20, 0, 5]]", "a list of [x, y] pairs"),
+    ("robots", "[" * 100_000 + "]" * 100_000, "recursion"),
+])
+def test_a_task_or_robot_file_is_read_whole_or_refused(tmp_path, section, data, says):
+    (tmp_path / "f.json").write_text(data)
+    p = tmp_path / "s.toml"
+    p.write_text('[allocation]\nstrategy = "dbta"\n[tasks]\npattern = "explicit"\nfile = "f.json"\n' if section == "tasks"
+                 else '[robots]\nfile = "f.json"\n')
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.load(p)
+    assert ei.value.field == f"{section}.file" and says in str(ei.value), str(ei.value)
+
+
+def test_a_scenario_saved_with_a_bom_loads(tmp_path):
+    p = tmp_path / "bom.toml"
+    p.write_bytes("\ufeff[robots]\ncount = 4\n".encode())
+    assert scenario_mod.load(p).n == 4
+
+
+def test_an_override_that_breaks_a_limit_is_said_of_the_option():
+    sc = scenario_mod.load(SCENARIOS / "paper-static.toml")
+    for kw, starts in ((dict(seed=-1), "--seed: scenario.seed"), (dict(tasks=10**10), "--tasks: tasks.count"),
+                       (dict(robots=5000), "--robots: robots.count"),
+                       (dict(tasks=0), f"--tasks 0 (with {sc.source}): tasks.count")):
+        with pytest.raises(ScenarioError) as ei:
+            sc.with_overrides(**kw)
+        assert str(ei.value).startswith(starts), str(ei.value)
+
+
+def test_a_scenario_error_crosses_processes_whole():
+    import pickle
+
+    e = ScenarioError("f.toml", "robots.count", "at most 53 robots", 60)
+    back = pickle.loads(pickle.dumps(e))
+    assert (type(back), str(back), back.field, back.expected, back.got) == (ScenarioError, str(e), e.field, e.expected, 60)
+    e = ScenarioError("f.toml", "robots.positions_m", "no positions", has_got=False)
+    assert str(pickle.loads(pickle.dumps(e))) == str(e)
 
 
 def test_the_error_says_what_was_expected_and_what_was_given(tmp_path):

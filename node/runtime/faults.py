@@ -117,7 +117,7 @@ def parse_faults(raw: Any) -> tuple[Fault, ...]:
     if not isinstance(raw, list):
         raise ValueError(("faults", "an array of tables ([[faults]])", raw))
     out = []
-    n, rounds, horizon_s = 1 << 16, 1 << 31, math.inf
+    n, rounds, horizon_s = 1 << 16, 1 << 31, 1e9  # (times past any run, finite in ticks; check_fit: the run's)
     for i, f in enumerate(raw):
         where = f"faults[{i}]"
         if not isinstance(f, dict):
@@ -141,7 +141,7 @@ def parse_faults(raw: Any) -> tuple[Fault, ...]:
             if s is not None:
                 if isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) \
                         or not 0 <= s < horizon_s:
-                    raise ValueError((f"{where}.{prefix}_s", "a time in seconds >= 0", s))
+                    raise ValueError((f"{where}.{prefix}_s", f"a time in seconds >= 0 and < {horizon_s:g}", s))
                 return float(s), None
             if r is not None:
                 if type(r) is not int or not 0 <= r < rounds:
