@@ -78,7 +78,7 @@ def left_out(rows: list[dict]) -> list[str]:
 
 def make(results: str | Path, out: str | Path, notes: list[str] | None = None) -> list[Path]:
     """The figures of a sweep table; what it leaves out is appended to ``notes``."""
-    every = read(results)
+    every = read(results, notes)
     if notes is not None:
         notes += left_out(every)
     rows = [r for r in every if r["makespan_s"] is not None]

@@ -22,14 +22,17 @@ the same channels live over Foxglove's WebSocket protocol (``mrta replay --foxgl
 from __future__ import annotations
 
 import colorsys
+import contextlib
 import json
+import os
 from pathlib import Path
 
 from node.radio import Rx
-from node.wire import ACTION_NAMES, Malformed, decode_air, decode_json, decode_rx
+from node.wire import ACTION_NAMES
 
 from . import summary as summary_mod
 from .log import Log
+from .reexec import decode_all
 from .replay import scenario_of
 
 SCHEMAS = {
@@ -137,13 +140,27 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
     """Write the Foxglove MCAP of the run log ``src`` to ``dst``; returns the messages per channel kind."""
     import foxglove
 
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and (not dst.is_file() or dst.samefile(src)):
+        raise ValueError(f"{dst}: " + ("that is the run log itself" if dst.is_file() else "expected a file to write")
+                         + "; give another output path")
     log = Log.read(src)
+    sc = scenario_of(log)  # (before anything is written: a log that is not a run's leaves dst as it was)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    part = dst.with_name(f".{dst.name}.{os.getpid()}.part")  # written in full, then renamed over dst
     ctx = foxglove.Context()
-    writer = foxglove.open_mcap(str(dst), allow_overwrite=True, context=ctx)
-    for name, meta in log.metadata.items():
-        writer.write_metadata(name, meta)
-    counts = _build(log, ctx, None)
-    writer.close()
+    writer = foxglove.open_mcap(str(part), allow_overwrite=True, context=ctx)
+    try:
+        for name, meta in log.metadata.items():
+            writer.write_metadata(name, meta)
+        counts = _build(log, ctx, None, sc)
+        writer.close()
+        os.replace(part, dst)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            writer.close()
+        part.unlink(missing_ok=True)
+        raise
     return counts
 
 
@@ -191,7 +208,7 @@ def serve(src: str | Path, port: int = 8765, speed: float = 1.0, host: str = "12
     return counts
 
 
-def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
+def _build(log: Log, ctx, kept: list | None, sc=None) -> dict[str, int]:
     """Every message of the export, logged on ``ctx``'s channels (or kept, with ``kept``)."""
     import foxglove
     from foxglove.channels import LogChannel, SceneUpdateChannel
@@ -201,7 +218,7 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
     def chan(c):
         return c if kept is None else _Kept(c, kept)
 
-    sc = scenario_of(log)
+    sc = sc if sc is not None else scenario_of(log)
     cfg = sc.chaos
     tick_ns = sc.tick_us * 1000
     counts: dict[str, int] = {}
@@ -222,29 +239,28 @@ def _build(log: Log, ctx, kept: list | None) -> dict[str, int]:
     results: dict[int, dict] = {}
     track: dict[int, dict[int, tuple[float, float]]] = {}  # robot -> round -> position
     events = []
-    for m in log.messages:
-        try:
-            if m.topic == "air":
-                r = decode_air(m.data)
-                track.setdefault(r.node, {}).setdefault(cfg.round_of(r.tick), (r.x_m, r.y_m))
-                put("air", m.node, {"node": r.node, "tick": r.tick, "horizon": r.horizon,
-                                    "action": ACTION_NAMES[r.action], "frame_hex": r.frame.hex() if r.frame else None,
-                                    "frame_bytes": len(r.frame or b""), "x_m": r.x_m, "y_m": r.y_m,
-                                    "tx_power_dbm": r.tx_power_dbm}, m.log_time_ns)
-            elif m.topic == "rx":
-                node, entries = decode_rx(m.data)
-                for t, kind, senders in entries:
-                    put("rx", node, {"node": node, "tick": t, "kind": Rx(kind).name.lower(), "senders": list(senders)},
-                        t * tick_ns)
-            elif m.topic in ("event", "result"):
-                obj = decode_json(m.data)
-                put(m.topic, m.node, obj, m.log_time_ns)
-                if m.topic == "event":
-                    events.append((m.log_time_ns, obj))
-                elif isinstance(obj.get("node"), int) and isinstance(obj.get("rounds"), list):
-                    results.setdefault(obj["node"], obj)
-        except (Malformed, ValueError, TypeError, KeyError):
-            counts["skipped"] = counts.get("skipped", 0) + 1
+    for m, d in zip(log.messages, decode_all(sc, log.messages)):
+        if d is None or (m.topic == "rx" and d[0] != m.node):
+            counts["skipped"] = counts.get("skipped", 0) + 1  # (malformed: the verifier's business)
+            continue
+        if m.topic == "air":
+            r = d
+            track.setdefault(r.node, {}).setdefault(cfg.round_of(r.tick), (r.x_m, r.y_m))
+            put("air", m.node, {"node": r.node, "tick": r.tick, "horizon": r.horizon,
+                                "action": ACTION_NAMES[r.action], "frame_hex": r.frame.hex() if r.frame else None,
+                                "frame_bytes": len(r.frame or b""), "x_m": r.x_m, "y_m": r.y_m,
+                                "tx_power_dbm": r.tx_power_dbm}, m.log_time_ns)
+        elif m.topic == "rx":
+            node, entries = d
+            for t, kind, senders in entries:
+                put("rx", node, {"node": node, "tick": t, "kind": Rx(kind).name.lower(), "senders": list(senders)},
+                    t * tick_ns)
+        else:
+            put(m.topic, m.node, d, m.log_time_ns)
+            if m.topic == "event":
+                events.append((m.log_time_ns, d))
+            else:
+                results.setdefault(m.node, d)
 
     for ns, ev in events:
         logs.log(event_log(ev, ns), log_time=ns)

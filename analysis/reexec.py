@@ -104,6 +104,30 @@ class Reexecution:
     decoded: list = field(default_factory=list)  # every log message decoded (None: malformed), by index
 
 
+def decode_all(sc: Scenario, messages) -> list:
+    """Every log message decoded and checked as the robots and the launcher check them: air
+    records (:func:`node.wire.decode_air`, under their robot's key), reception reports, events
+    and results (:func:`node.wire.decode_event`, :func:`~node.wire.decode_result`). None where a
+    message does not decode, is not of these topics, or is under a robot not in the run."""
+    n, rounds = sc.n, sc.chaos.rounds
+    decoded: list = [None] * len(messages)
+    for i, m in enumerate(messages):
+        if not 0 <= m.node < n:
+            continue
+        try:
+            if m.topic == "air":
+                decoded[i] = decode_air(m.data, expect_node=m.node)
+            elif m.topic == "rx":
+                decoded[i] = decode_rx(m.data)
+            elif m.topic == "event":
+                decoded[i] = decode_event(m.data, n, m.node)
+            elif m.topic == "result":
+                decoded[i] = decode_result(m.data, n, rounds, m.node)
+        except (ValueError, TypeError):
+            pass
+    return decoded
+
+
 def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict[int, list[dict]], list]:
     """Split each robot's messages into its processes; results apart, per robot; and every
     message decoded (None where it is not: malformed), for the verifier's own pass.
@@ -114,32 +138,27 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
     followed by a record from ``start`` on. Reception reports and events belong to the process
     that was running when they were logged. Events and results are checked as the launcher
     checks them (:func:`node.wire.decode_event`, :func:`~node.wire.decode_result`)."""
-    n, end_tick, rounds = sc.n, sc.chaos.end_tick, sc.chaos.rounds
+    n, end_tick = sc.n, sc.chaos.end_tick
     air: dict[int, list] = {k: [] for k in range(n)}
     rx: dict[int, list] = {k: [] for k in range(n)}
     events: dict[int, list] = {k: [] for k in range(n)}
     results: dict[int, list[dict]] = {}
-    decoded: list = [None] * len(messages)
+    decoded = decode_all(sc, messages)
     for i, m in enumerate(messages):
-        if not 0 <= m.node < n:
-            continue
-        try:
-            if m.topic == "air":
-                rec = decoded[i] = decode_air(m.data, expect_node=m.node)
-                if rec.horizon <= end_tick or rec.horizon == HORIZON_END:  # (else malformed: no robot took it)
-                    air[m.node].append((i, rec))
-            elif m.topic == "rx":
-                node, entries = decoded[i] = decode_rx(m.data)
-                if node == m.node:
-                    rx[m.node].append((i, [(t, int(k), tuple(s)) for t, k, s in entries]))
-            elif m.topic == "event":
-                decoded[i] = decode_event(m.data, n, m.node)
-                events[m.node].append((i, decoded[i]))
-            elif m.topic == "result":
-                decoded[i] = decode_result(m.data, n, rounds, m.node)
-                results.setdefault(m.node, []).append(decoded[i])
-        except (ValueError, TypeError):
+        d = decoded[i]
+        if d is None:
             continue  # malformed: counted by the verifier's own pass
+        if m.topic == "air":
+            if d.horizon <= end_tick or d.horizon == HORIZON_END:  # (else malformed: no robot took it)
+                air[m.node].append((i, d))
+        elif m.topic == "rx":
+            node, entries = d
+            if node == m.node:
+                rx[m.node].append((i, [(t, int(k), tuple(s)) for t, k, s in entries]))
+        elif m.topic == "event":
+            events[m.node].append((i, d))
+        elif m.topic == "result":
+            results.setdefault(m.node, []).append(d)
     procs: dict[int, list[Process]] = {}
     for k in range(n):
         cur = Process(k)
@@ -174,8 +193,10 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
     re-execution is independent of the others'). ``realtime``: the robots were ``--realtime``
     (with an allocation, driving real robots: not re-executable)."""
     procs, results, decoded = processes_of(messages, sc)
+    realtime, note = _realtime_claims(sc, results, realtime)
     out = _reexecute(sc, procs, results, truncated, workers, realtime)
     out.decoded = decoded
+    out.incomplete += note
     # every record that does not follow on from its robot's others, flagged however well it is
     # made (a forged frame, a forged "finished", a replayed record)
     for k, ps in procs.items():
@@ -187,9 +208,27 @@ def reexecute(sc: Scenario, messages, *, truncated: bool = False, workers: int |
     return out
 
 
+def _realtime_claims(sc: Scenario, results: dict[int, list[dict]], said: bool) -> tuple[bool, list[str]]:
+    """Whether the log is of a realtime allocation run, which is not re-executable. The robots'
+    results decide (each robot of such a run reports its pacing in ``realtime``): all of them
+    must say so, so that one edited field cannot switch re-execution off. The run's metadata
+    (``said``) decides only where the log holds no result. Returns the decision and a note when
+    the metadata disagrees with the results."""
+    if sc.chaos.app != "alloc":
+        return False, []
+    claims = [any("realtime" in r for r in rs) for rs in results.values()]
+    if not claims:
+        return said, []
+    decided = all(claims)
+    if decided == said:
+        return decided, []
+    return decided, [f"the run's metadata says the robots were {'' if said else 'not '}--realtime, "
+                     f"{sum(claims)} of the {len(claims)} robots' results say they were: taken from the results"]
+
+
 def _reexecute(sc: Scenario, procs, results, truncated: bool, workers: int | None, realtime: bool) -> Reexecution:
     n = sc.n
-    if sc.chaos.app == "alloc" and (realtime or any("realtime" in r for rs in results.values() for r in rs)):
+    if sc.chaos.app == "alloc" and realtime:
         # robots that drove real robots: their allocation followed the poses the robots
         # reported (pose/<k>, wall-clock timed), which are not in the log
         return Reexecution(incomplete=["not re-executed: a realtime allocation run (each robot's application "

@@ -68,6 +68,7 @@ class Verification:
     metric_diffs: list[str] = field(default_factory=list)
     summary_checked: bool = False
     truncated: str | None = None
+    damaged: str | None = None
     malformed: int = 0
     seconds: float = 0.0
     recomputed: dict = field(default_factory=dict)
@@ -75,10 +76,12 @@ class Verification:
     reexecuted: dict = field(default_factory=dict)  # what re-execution checked: frames, receptions, events, results
     incomplete: list[str] = field(default_factory=list)  # robots a truncated log let re-execute in part only
     foreign: set[int] = field(default_factory=set)  # log indices of air records that do not follow on (flagged)
+    decoded: list = field(default_factory=list)  # every message decoded and checked, by index (None: malformed)
+    problems: list[str] = field(default_factory=list)  # of the log as a whole: damaged, nothing to verify
 
     @property
     def ok(self) -> bool:
-        return not self.mismatches and not self.metric_diffs and not self.divergences
+        return not self.mismatches and not self.metric_diffs and not self.divergences and not self.problems
 
 
 def scenario_of(log: Log) -> Scenario:
@@ -86,10 +89,28 @@ def scenario_of(log: Log) -> Scenario:
     if meta is None:
         raise ValueError(f"{log.path}: no 'run' metadata record (not an mrta log?)")
     sc = parse(meta.get("scenario_toml", ""), meta.get("scenario_source", str(log.path)))
-    ov = json.loads(meta.get("overrides", "{}") or "{}")
+    where = f"{log.path}: run metadata"
+    try:
+        ov = json.loads(meta.get("overrides", "{}") or "{}")
+    except ValueError as e:
+        raise ValueError(f"{where}: overrides: expected a JSON object, got {meta.get('overrides')!r} ({e})") from None
+    if not isinstance(ov, dict):
+        raise ValueError(f"{where}: overrides: expected a JSON object, got {ov!r}")
+    for key, kind in (("robots", int), ("seed", int), ("tasks", int), ("strategy", str), ("pattern", str),
+                      ("protocol", str), ("mobility", str)):
+        if ov.get(key) is not None and (not isinstance(ov[key], kind) or isinstance(ov[key], bool)):
+            raise ValueError(f"{where}: overrides.{key}: expected {'an integer' if kind is int else 'a string'}, "
+                             f"got {ov[key]!r}")
+
+    def number(key: str, default: int) -> int:
+        try:
+            return int(meta.get(key, default))
+        except ValueError:
+            raise ValueError(f"{where}: {key}: expected an integer, got {meta.get(key)!r}") from None
+
     strategy = ov.get("strategy")
-    return sc.with_overrides(protocol=ov.get("protocol"), robots=ov.get("robots", int(meta.get("robots", sc.n))),
-                             seed=ov.get("seed", int(meta.get("seed", sc.seed))),
+    return sc.with_overrides(protocol=ov.get("protocol"), robots=ov.get("robots", number("robots", sc.n)),
+                             seed=ov.get("seed", number("seed", sc.seed)),
                              strategy=strategy,
                              tasks=ov.get("tasks") if strategy not in (None, "none") else None,
                              pattern=ov.get("pattern") if strategy not in (None, "none") else None,
@@ -100,7 +121,10 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     """Verify the log at ``path`` (``log``: the same log, already read)."""
     t0 = time.perf_counter()
     log = log if log is not None else Log.read(path)
-    v = Verification(Path(path), truncated=log.truncated)
+    v = Verification(Path(path), truncated=log.truncated, damaged=log.damaged)
+    if log.damaged:
+        v.problems.append(f"the log is damaged ({log.damaged})" + (": nothing after the damage could be read"
+                                                                  if log.truncated else ""))
     sc = scenario_of(log)
     synchronous = sc.protocol == "chaos"
     model, seed, tick_us = sc.radio, sc.seed, sc.tick_us
@@ -119,6 +143,7 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     rex = reexecute(sc, log.messages, truncated=bool(log.truncated),
                     realtime=log.metadata.get("run", {}).get("realtime") == "true")
     foreign = v.foreign = rex.foreign
+    v.decoded = rex.decoded
     for i, m in enumerate(log.messages):
         v.records += 1
         d = rex.decoded[i]  # (decoded and checked once, by the re-execution's split)
@@ -183,6 +208,9 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
         for tick in ticks:
             stats[(round_of(tick), node)]["tx"] += 1
     v.divergences, v.incomplete = rex.divergences, rex.incomplete
+    if not any(d is not None for d in rex.decoded):
+        v.problems.append("nothing to verify: no message in the log is one of this run's robots' (air, rx, event "
+                          "or result) that decodes")
     v.reexecuted = {**rex.checked, "processes": rex.processes}
     if not synchronous:
         v.receptions = rex.checked["receptions"]
@@ -191,10 +219,10 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     v.recomputed = _recomputed_summary(sc, {**results, **rex.results}, stats if synchronous else None, tick_us)
     if summary_path is None:
         cand = Path(path).with_name("summary.json")
-        summary_path = cand if cand.exists() else None
+        summary_path = cand if cand.is_file() else None
     if summary_path is not None:
         v.summary_checked = True
-        v.metric_diffs = _compare(json.loads(Path(summary_path).read_text()), v.recomputed)
+        v.metric_diffs = _compare(read_summary(summary_path), v.recomputed)
     v.seconds = time.perf_counter() - t0
     return v
 
@@ -214,6 +242,20 @@ def _recomputed_summary(sc: Scenario, results: dict[int, dict], stats, tick_us: 
     return s
 
 
+def read_summary(path: str | Path) -> dict:
+    """A summary.json to compare with, read; ValueError (naming the file) when it is not one."""
+    path = Path(path)
+    try:
+        s = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read it ({e.strerror or e})") from None
+    except ValueError as e:  # (not UTF-8, not JSON)
+        raise ValueError(f"{path}: expected a run's summary.json (a JSON object), and it is not JSON: {e}") from None
+    if not isinstance(s, dict):
+        raise ValueError(f"{path}: expected a run's summary.json (a JSON object), got a {type(s).__name__}")
+    return s
+
+
 def _compare(expected, got, where: str = "") -> list[str]:
     diffs: list[str] = []
     if isinstance(expected, dict) and isinstance(got, dict):
@@ -224,6 +266,9 @@ def _compare(expected, got, where: str = "") -> list[str]:
                 diffs.append(f"{where}{k}: in summary.json, not recomputed")
             else:
                 diffs += _compare(expected[k], got[k], f"{where}{k}.")
+        for k in got:  # (a summary with fields left out does not pass for one that agrees)
+            if k not in expected and not (not where and k in NOT_REPLAYABLE):
+                diffs.append(f"{where}{k}: recomputed, not in summary.json")
     elif isinstance(expected, list) and isinstance(got, list):
         if len(expected) != len(got):
             diffs.append(f"{where[:-1]}: {len(expected)} items in summary.json, {len(got)} recomputed")

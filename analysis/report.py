@@ -35,7 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from node.radio import Rx  # noqa: E402
-from node.wire import OFF, TX, decode_air, decode_json, decode_rx  # noqa: E402
+from node.wire import OFF, TX  # noqa: E402
 
 from . import replay  # noqa: E402
 from .foxglove import position_at, robot_colour  # noqa: E402
@@ -142,8 +142,11 @@ def _hex(rgb) -> str:
 class _Scan:
     """One pass over the log: what the page draws, grouped by robot and round."""
 
-    def __init__(self, log: Log, sc) -> None:
+    def __init__(self, log: Log, sc, decoded: list) -> None:
+        """``decoded``: the log's messages decoded and checked (:func:`analysis.reexec.decode_all`);
+        a malformed one (None) is the verifier's business, the page shows the rest."""
         round_of = sc.chaos.round_of
+        n = sc.n
         self.pos: dict[int, tuple[float, float]] = {}
         self.tx: dict[int, dict[int, list[int]]] = defaultdict(lambda: defaultdict(list))
         self.rx: dict[int, dict[int, list]] = defaultdict(lambda: defaultdict(list))  # node -> round -> (t, kind, senders)
@@ -155,29 +158,30 @@ class _Scan:
         # a radio-off record spans (a netflood robot off until the end, finished, is not dead)
         self.present: dict[int, set[int]] = defaultdict(set)
         off: list[tuple[int, int, int]] = []
-        for m in log.messages:
-            try:
-                if m.topic == "air":
-                    rec = decode_air(m.data)
-                    self.pos.setdefault(rec.node, (rec.x_m, rec.y_m))
-                    self.tracks[rec.node].setdefault(round_of(rec.tick), (rec.x_m, rec.y_m))
-                    self.present[round_of(rec.tick)].add(rec.node)
-                    if rec.action == OFF:
-                        off.append((rec.node, rec.tick, rec.horizon))
-                    if rec.action == TX:
-                        self.tx[rec.node][round_of(rec.tick)].append(rec.tick)
-                elif m.topic == "rx":
-                    node, entries = decode_rx(m.data)
-                    for t, kind, senders in entries:
-                        self.rx[node][round_of(t)].append((t, kind, senders))
-                        if kind == Rx.RX:
-                            for s in senders:
-                                self.links[round_of(t)][(min(node, s), max(node, s))] += 1
-                elif m.topic == "result":
-                    r = decode_json(m.data)
-                    self.results[int(r["node"])] = r
-            except Exception:  # a damaged record is the verifier's business; the page shows the rest
+        for m, d in zip(log.messages, decoded):
+            if d is None:
                 continue
+            if m.topic == "air":
+                rec = d
+                self.pos.setdefault(rec.node, (rec.x_m, rec.y_m))
+                self.tracks[rec.node].setdefault(round_of(rec.tick), (rec.x_m, rec.y_m))
+                self.present[round_of(rec.tick)].add(rec.node)
+                if rec.action == OFF:
+                    off.append((rec.node, rec.tick, rec.horizon))
+                if rec.action == TX:
+                    self.tx[rec.node][round_of(rec.tick)].append(rec.tick)
+            elif m.topic == "rx":
+                node, entries = d
+                if node != m.node:
+                    continue
+                for t, kind, senders in entries:
+                    self.rx[node][round_of(t)].append((t, kind, senders))
+                    if kind == Rx.RX:
+                        for s in senders:
+                            if 0 <= s < n:
+                                self.links[round_of(t)][(min(node, s), max(node, s))] += 1
+            elif m.topic == "result":
+                self.results.setdefault(m.node, d)  # (the launcher and the verifier keep the first)
         last = max(self.present, default=0)
         for node, t, h in off:
             for r in range(round_of(t), min(round_of(h - 1), last) + 1):
@@ -322,7 +326,7 @@ def build(path: str | Path) -> str:
     log = Log.read(path)
     v = replay.verify(path, log=log)
     sc = replay.scenario_of(log)
-    scan = _Scan(log, sc)
+    scan = _Scan(log, sc, v.decoded)
     s = v.recomputed
     meta = log.metadata.get("run", {})
     metrics = [("scenario", f"{sc.name} ({meta.get('scenario_source', '')})"), ("robots", str(sc.n)),
@@ -333,7 +337,8 @@ def build(path: str | Path) -> str:
                ("collisions", str(sum(x["collisions"] for x in s["per_round"]))),
                ("captures", str(sum(x["captures"] for x in s["per_round"]))),
                ("replay verification", f"{v.receptions} receptions, {len(v.mismatches)} mismatches"
-                + (f", log truncated ({v.truncated})" if v.truncated else ""))]
+                + (f", log truncated ({v.truncated})" if v.truncated else "")
+                + "".join(f"; {why}" for why in v.problems))]
     mobile = sc.radio.mobility == "follow"
     if mobile:
         metrics.insert(1, ("radio mobility", f"follow (rounds with more than one component: "
@@ -407,6 +412,10 @@ def build(path: str | Path) -> str:
 
 def write(path: str | Path, out: str | Path) -> Path:
     out = Path(out)
+    if out.exists() and (not out.is_file() or out.samefile(path)):
+        raise ValueError(f"{out}: " + ("that is the run log itself" if out.is_file() else "expected a file to write")
+                         + "; give another --out")
+    page = build(path)  # (in full before anything is written)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(build(path))
+    out.write_text(page)
     return out

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import csv
 import functools
+import io
+import math
 import multiprocessing as mp
 import os
 import socket
@@ -69,16 +71,39 @@ class SweepError(Exception):
     """A sweep that cannot start (a missing library, a scheduler that cannot be reached)."""
 
 
+def cell_scenario(cell: Cell, base=None):
+    """The scenario a cell runs (``base``: its pattern's scenario file, already loaded);
+    ScenarioError when the cell's values do not make one."""
+    from node.scenario import load
+
+    base = base if base is not None else load(scenario_path(cell.pattern))
+    return base.with_overrides(
+        strategy=cell.strategy, tasks=cell.tasks, robots=cell.robots, seed=cell.seed, protocol=cell.protocol,
+        mobility=cell.mobility, range_m=float(cell.range_m) if cell.range_m else None)
+
+
+def check(cells: Iterable[Cell]) -> None:
+    """Every cell's scenario made before any runs (a cell that cannot run would stop the pool
+    midway): SweepError naming the first that cannot, and why."""
+    from node.scenario import ScenarioError, load
+
+    bases: dict[str, object] = {}
+    for c in cells:
+        try:
+            if c.pattern not in bases:
+                bases[c.pattern] = load(scenario_path(c.pattern))
+            cell_scenario(c, bases[c.pattern])
+        except ScenarioError as e:
+            raise SweepError(f"cell {'/'.join(c.key())} cannot run: {e}") from None
+
+
 def run_cell(cell: Cell, transport: str = "inproc") -> dict:
     """One run (in a worker process). Returns the CSV row."""
     from node.launcher import RunOptions, launch
-    from node.scenario import load
 
     from dataclasses import replace
 
-    sc = load(scenario_path(cell.pattern)).with_overrides(
-        strategy=cell.strategy, tasks=cell.tasks, robots=cell.robots, seed=cell.seed, protocol=cell.protocol,
-        mobility=cell.mobility, range_m=float(cell.range_m) if cell.range_m else None)
+    sc = cell_scenario(cell)
     if not sc.faults:
         # nobody dies in the paper's grid: watch rounds (membership upkeep once allocation is
         # over) change none of its metrics and cost 5.8x the wall time of a run
@@ -93,25 +118,106 @@ def run_cell(cell: Cell, transport: str = "inproc") -> dict:
     return row
 
 
-def _done(path: Path) -> set[tuple[str, ...]]:
-    """Keys of the rows already in the CSV; a half-written last line (a killed sweep) is cut off."""
+INTS = ("tasks", "robots", "seed", "rounds", "rounds_with_allocation", "conflicts", "unallocated", "tasks_allocated",
+        "tasks_total", "rounds_partitioned")
+FLOATS = ("makespan_s", "route_makespan_s", "convergence_s", "radio_on_s", "energy_mj", "wall_s")
+
+
+def _rows(n: int) -> str:
+    return f"{n} row" + ("s" if n != 1 else "")
+
+
+def _row_problem(r: dict) -> str | None:
+    """Why ``r`` (a CSV row read by column) is not a row a sweep writes, or None."""
+    for c in COLUMNS:
+        v = r.get(c)
+        if v is None:
+            return f"no {c} (a row cut short)"
+        if c in ("protocol", "strategy", "pattern", "mobility"):
+            if not v:
+                return f"an empty {c}"
+        elif c in INTS:
+            if v == "" and c not in ("tasks", "robots", "seed"):
+                continue  # (a metric the run did not have)
+            if not (v.lstrip("-").isdigit() and str(int(v)) == v):
+                return f"{c} {v!r} is not an integer"
+        elif c in FLOATS or c == "range_m":
+            if v != "":
+                try:
+                    ok = math.isfinite(float(v))
+                except ValueError:
+                    ok = False
+                if not ok:
+                    return f"{c} {v!r} is not a finite number"
+    if None in r:  # (DictReader's key for fields beyond the header)
+        return "more fields than the header"
+    return None
+
+
+def _table(path: Path) -> tuple[list[str], list[tuple[int, dict]]]:
+    """The header and the (line, row) pairs of a sweep CSV; SweepError when it is not one (not
+    UTF-8, or columns a sweep does not write), before anything in it is changed."""
+    if not path.is_file():
+        raise SweepError(f"{path}: expected a CSV file to append to, and that is not a file")
+    try:
+        text = path.read_bytes().decode("utf-8-sig")  # (a BOM: a table saved by a spreadsheet)
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: expected a sweep's CSV table, and it is not UTF-8 text ({e.reason} at byte "
+                         f"{e.start}); give another -o, or move it away") from None
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    rows = [(reader.line_num, r) for r in reader]
+    header = list(reader.fieldnames or [])
+    if header:
+        missing = [c for c in COLUMNS if c not in header and c not in DEFAULTS]
+        extra = [c for c in header if c not in COLUMNS]
+        if missing or extra:
+            raise SweepError(f"{path}: expected a sweep's CSV table, and its header "
+                             + "; ".join(x for x in (f"lacks {', '.join(missing)}" if missing else "",
+                                                     f"has {', '.join(extra)}" if extra else "") if x)
+                             + "; give another -o, or move it away (nothing in it was changed)")
+    return header, rows
+
+
+def _done(path: Path, notes: list[str] | None = None) -> set[tuple[str, ...]]:
+    """Keys of the rows already in the CSV. A half-written last line (a killed sweep) is cut off;
+    a table from before the newer columns gets them (rewritten whole, then renamed over it); a
+    row that is not one a sweep writes is left as it is and its cell runs again. What was done
+    is appended to ``notes``."""
     if not path.exists():
         return set()
+    header, rows = _table(path)
     data = path.read_bytes()
     if data and not data.endswith(b"\n"):
-        path.write_bytes(data[: data.rfind(b"\n") + 1])
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-        header = reader.fieldnames or []
-    if header and list(header) != list(COLUMNS):  # a table from before the mobility columns: add them
-        with open(path, "w", newline="") as f:
+        cut = data[data.rfind(b"\n") + 1:]
+        with open(path, "r+b") as f:
+            f.truncate(len(data) - len(cut))
+        if rows and rows[-1][1] and cut.strip():
+            rows.pop()
+        if notes is not None and cut.strip():
+            notes.append(f"{path}: cut off a half-written last line ({len(cut)} bytes: {cut[:60]!r}); its cell runs "
+                         "again")
+    if header and header != list(COLUMNS):  # a table from before the newer columns, or reordered: rewrite it
+        upgraded = [(line, {c: r.get(c, DEFAULTS.get(c, "")) for c in COLUMNS}) for line, r in rows]
+        part = path.with_name(f".{path.name}.{os.getpid()}.part")
+        with open(part, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=COLUMNS)
             w.writeheader()
-            for r in rows:
-                w.writerow({c: r.get(c, DEFAULTS.get(c, "")) for c in COLUMNS})
-        rows = [{c: r.get(c, DEFAULTS.get(c, "")) for c in COLUMNS} for r in rows]
-    return {tuple(r[k] for k in KEY) for r in rows if all(r.get(c) not in (None,) for c in COLUMNS)}
+            for _line, r in upgraded:
+                w.writerow(r)
+        os.replace(part, path)
+        rows = upgraded
+    done = set()
+    bad = []
+    for line, r in rows:
+        why = _row_problem(r)
+        if why is None:
+            done.add(tuple(r[k] for k in KEY))
+        else:
+            bad.append(f"line {line}: {why}")
+    if bad and notes is not None:
+        notes.append(f"{path}: {_rows(len(bad))} not as a sweep writes them, left as they are; their cells run again "
+                     f"({'; '.join(bad[:5])}{' ...' if len(bad) > 5 else ''})")
+    return done
 
 
 def _local(todo: list[Cell], run, jobs: int) -> Iterator[dict]:
@@ -151,14 +257,15 @@ def _dask(todo: list[Cell], run, scheduler: str, retries: int) -> Iterator[dict]
 
 def sweep(cells: list[Cell], out: Path, jobs: int | None = None,
           on_row: Callable[[int, int, dict], None] | None = None, *, scheduler: str | None = None,
-          transport: str = "inproc", retries: int = 2) -> tuple[int, int]:
+          transport: str = "inproc", retries: int = 2, notes: list[str] | None = None) -> tuple[int, int]:
     """Run the cells missing from ``out``, on the local pool or the Dask cluster at ``scheduler``;
-    returns (ran, skipped)."""
+    returns (ran, skipped). What resuming did to the table is appended to ``notes``."""
     if transport not in TRANSPORTS:
         raise SweepError(f"transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = _done(out)
+    done = _done(out, notes)
     todo = [c for c in cells if c.key() not in done]
+    check(todo)
     skipped = len(cells) - len(todo)
     new = not out.exists() or out.stat().st_size == 0
     jobs = jobs or os.cpu_count() or 1
@@ -177,16 +284,39 @@ def sweep(cells: list[Cell], out: Path, jobs: int | None = None,
     return len(todo), skipped
 
 
-def read(path: str | Path) -> list[dict]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+def read(path: str | Path, notes: list[str] | None = None) -> list[dict]:
+    """The rows of a sweep table, typed (numbers as int and float, "" as None). A row that is not
+    one a sweep writes, and a second row of a cell already read, are left out and said in
+    ``notes``. ValueError when the file is not a sweep's table."""
+    try:
+        _header, rows = _table(Path(path))
+    except SweepError as e:
+        raise ValueError(str(e).replace("; give another -o, or move it away (nothing in it was changed)", "")
+                         .replace("; give another -o, or move it away", "")) from None
     out = []
-    for r in rows:
-        row = {**DEFAULTS, **{k: v for k, v in r.items() if v is not None}}
-        for k in ("tasks", "robots", "seed", "rounds", "rounds_with_allocation", "conflicts", "unallocated",
-                  "tasks_allocated", "tasks_total", "rounds_partitioned"):
+    seen: set[tuple] = set()
+    bad, twice = [], []
+    for line, r in rows:
+        row = {**DEFAULTS, **{k: v for k, v in r.items() if v is not None and k is not None}}
+        why = _row_problem(row)
+        if why is not None:
+            bad.append(f"line {line}: {why}")
+            continue
+        key = tuple(row[k] for k in KEY)
+        if key in seen:
+            twice.append(line)
+            continue
+        seen.add(key)
+        for k in INTS:
             row[k] = int(row[k]) if row.get(k) not in (None, "") else None
-        for k in ("makespan_s", "convergence_s", "radio_on_s", "energy_mj", "wall_s"):
+        for k in FLOATS:
             row[k] = float(row[k]) if row.get(k) not in (None, "") else None
         out.append(row)
+    if notes is not None:
+        if bad:
+            notes.append(f"{_rows(len(bad))} not as a sweep writes them ({'; '.join(bad[:5])}"
+                         f"{' ...' if len(bad) > 5 else ''})")
+        if twice:
+            notes.append(f"{_rows(len(twice))} of a cell read before (line {', '.join(map(str, twice[:10]))}"
+                         f"{' ...' if len(twice) > 10 else ''}): the first row of each cell is used")
     return out

@@ -50,6 +50,9 @@ REPO = Path(__file__).resolve().parent.parent
 DEMO = REPO / "scenarios" / "demo.toml"
 
 
+MAX_BOUND_S = 86_400.0  # OR-Tools' search for the optimum: up to a day
+
+
 def _fail(message: str) -> NoReturn:
     """A usage error for people: one line on stderr, exit code 2."""
     typer.echo(f"error: {message}", err=True)
@@ -83,6 +86,8 @@ def _run_folder(out: Path | None, name: str, force: bool) -> Path:
     held = [f for f in ("run.mcap", "summary.json") if (out / f).exists()]
     if held and not force:
         _fail(f"--out {out}: it already holds a run ({', '.join(held)}); give another --out, or --force to replace it")
+    for f in held:  # (--force: the old run goes first, so that none of it is left beside the new one)
+        (out / f).unlink()
     return out
 
 
@@ -104,6 +109,8 @@ def _parse_kill(items: list[str], n: int, opt: str = "--kill", rounds: int | Non
     for it in items:
         try:
             k, r = it.split("@")
+            if int(k) in out:
+                _fail(f"{opt}: robot {int(k)} given twice ({it!r}); one {opt} per robot")
             out[int(k)] = -1 if r == "start" else int(r)
             if out[int(k)] < -1:
                 raise ValueError
@@ -157,10 +164,16 @@ def run(
         _fail(f"--transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}")
     if secure and transport != "zenoh":
         _fail("--secure: a secured run is a zenoh run (robots in their own processes); drop --transport inproc")
+    if bound_s != -1.0 and not 0 <= bound_s <= MAX_BOUND_S:  # (nan fails too)
+        _fail(f"--bound: expected seconds in 0..{MAX_BOUND_S:g} (0: none), got {bound_s}")
     sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern, protocol=protocol,
                    mobility=mobility)
     if sc.protocol == "netflood" and sc.chaos.app == "alloc" and sc.allocation.kind == "aata":
         _fail("--protocol netflood: AATA over netflood is not built; use dbta or ibta")
+    kills = _parse_kill(kill, sc.n, rounds=sc.chaos.rounds)
+    restarts = _parse_kill(restart, sc.n, "--restart", sc.chaos.rounds)
+    if any(r < 0 for r in restarts.values()):
+        _fail("--restart: expected ROBOT@ROUND (e.g. 3@5)")
     fresh = out is None
     out = _run_folder(out, sc.name, force)
     console = Console(stderr=True)
@@ -187,9 +200,6 @@ def run(
             bar.update(task, completed=p.fraction if p.phase == "done" else min(p.fraction, 0.999),
                        description=desc)
 
-        restarts = _parse_kill(restart, sc.n, "--restart", sc.chaos.rounds)
-        if any(r < 0 for r in restarts.values()):
-            _fail("--restart: expected ROBOT@ROUND (e.g. 3@5)")
         live = None
         if foxglove is not None:
             from .live import LiveView
@@ -200,7 +210,7 @@ def run(
                 _fail(f"--foxglove {foxglove}: cannot serve there ({str(e).splitlines()[0][:120]}); pick another port")
             console.print(f"live view: ws://127.0.0.1:{live.port} (Foxglove: Open connection)")
         try:
-            summary = launch(sc, RunOptions(out=out, transport=transport, live=live, kill=_parse_kill(kill, sc.n, rounds=sc.chaos.rounds),
+            summary = launch(sc, RunOptions(out=out, transport=transport, live=live, kill=kills,
                                             restart=restarts, realtime=realtime, on_progress=show,
                                             secure=secure, bound_s=bound_s if bound_s >= 0 else
                                             (2.0 if sc.chaos.app == "alloc" and len(sc.task_list()) <= 40 else 0.0)))
@@ -317,14 +327,18 @@ def replay(
     _need_file(log_file)
     if not verify and not publish and foxglove is None:
         _fail("say --verify, --publish and/or --foxglove PORT")
+    if verify and summary is not None and not summary.is_file():
+        _fail(f"--summary {summary}: no such file")
     code = 0
     if verify:
         try:
             v = replay_mod.verify(log_file, summary)
         except ValueError as e:
             _fail(str(e))
-        if v.truncated:
+        if v.truncated and not v.damaged:
             console.print(f"[yellow]warning[/]: the log ends early ({v.truncated}); verified what it holds")
+        for why in v.problems:
+            console.print(f"[red]problem[/]: {why}")
         console.print(f"{v.records} messages, {v.receptions} receptions recomputed in {v.seconds:.2f} s "
                       f"({(v.records + v.receptions) / max(v.seconds, 1e-9):,.0f} records/s); "
                       f"{len(v.mismatches)} mismatches" + (f"; {v.malformed} malformed records skipped" if v.malformed else ""))
@@ -362,6 +376,8 @@ def replay(
             counts = foxglove_mod.serve(log_file, foxglove, speed, on_ready=lambda srv: console.print(
                 f"serving ws://127.0.0.1:{srv.port} (Foxglove: Open connection; it starts once you subscribe) "
                 f"at {speed:g}x"))
+        except ValueError as e:  # (a log that is not a run's)
+            _fail(str(e))
         except RuntimeError as e:  # (the SDK's: most often the port in use)
             _fail(f"--foxglove {foxglove}: cannot serve there ({str(e).splitlines()[0][:120]}); pick another port")
         console.print("served " + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
@@ -396,12 +412,18 @@ def compose(
     """Print (or write with -o) the docker-compose file for a robot count (the committed one is for the default)."""
     from .deploy import compose_text, override_text
 
-    if robots < 1:
-        _fail(f"--robots: expected a positive integer, got {robots}")
+    from .wire import run_id_problem
+
+    if not 1 <= robots <= 4096:
+        _fail(f"--robots: expected an integer in 1..4096 (robots.count's range), got {robots}")
+    if run_id_problem(run_id):
+        _fail(f"--run {run_id!r}: expected {run_id_problem(run_id)}")
     text = override_text() if router_override else compose_text(robots, scenario, run_id)
     if str(out) == "-":
         typer.echo(text, nl=False)
     else:
+        if out.exists() and not out.is_file():
+            _fail(f"-o {out}: expected a file to write, and that is not a file")
         if out.exists() and not force and out.read_text(errors="replace") != text:
             _fail(f"-o {out}: the file exists and differs; give --force to replace it")
         out.write_text(text)
@@ -426,8 +448,8 @@ def bound(
     sc = _scenario(scenario, robots, seed, tasks=tasks, pattern=pattern)
     if sc.chaos.app != "alloc" or not sc.task_list():
         _fail(f"{scenario}: no tasks to allocate (give an allocation strategy and --tasks)")
-    if time_limit <= 0:
-        _fail(f"--time-limit: expected a positive number of seconds, got {time_limit}")
+    if not 0 < time_limit <= MAX_BOUND_S:  # (nan fails too)
+        _fail(f"--time-limit: expected seconds > 0 and <= {MAX_BOUND_S:g}, got {time_limit}")
     b = of_scenario(sc, time_limit)
     if as_json:
         typer.echo(json_mod.dumps({**b.as_dict(), "routes": b.routes}))
@@ -497,6 +519,8 @@ def sweep(
                 _fail(f"{opt}: unknown {what} {x!r} (expected: {', '.join(allowed)})")
         return out
 
+    if jobs is not None and jobs < 1:
+        _fail(f"--jobs: expected at least 1 worker process, got {jobs}")
     strat = choices(strategies, [x for x in STRATEGIES if x != "none"], "--strategies", "strategy")
     pats = choices(patterns, [x for x in PATTERNS if x != "explicit"], "--patterns", "pattern")
     protos = choices(protocols, PROTOCOLS, "--protocols", "protocol")
@@ -529,10 +553,14 @@ def sweep(
         def on_row(k: int, n: int, row: dict) -> None:
             bar.update(task, completed=k, total=n)
 
+        notes: list[str] = []
         try:
-            ran, skipped = sweep_mod.sweep(cells, out, jobs, on_row, scheduler=scheduler, transport=transport)
+            ran, skipped = sweep_mod.sweep(cells, out, jobs, on_row, scheduler=scheduler, transport=transport,
+                                           notes=notes)
         except sweep_mod.SweepError as e:
             _fail(str(e))
+    for n in notes:
+        console.print(f"[yellow]note[/]: {n}")
     console.print(f"{ran} cells run, {skipped} already in {out}" + (f" (on {scheduler})" if scheduler else ""))
 
 
@@ -545,11 +573,13 @@ def figures(
     from analysis import figures as figures_mod
 
     _need_file(results)
+    if out.exists() and not out.is_dir():
+        _fail(f"-o {out}: expected a folder for the figures, and that is a file")
     notes: list[str] = []
     try:
         paths = figures_mod.make(results, out, notes)
     except (ValueError, KeyError) as e:
-        _fail(f"{results}: {e}")
+        _fail(str(e) if str(e).startswith(f"{results}:") else f"{results}: {e}")
     for p in paths:
         typer.echo(str(p))
     for n in notes:
@@ -581,7 +611,10 @@ def export_foxglove(
     from analysis import foxglove
 
     _need_file(log_file)
-    counts = foxglove.export(log_file, out)
+    try:
+        counts = foxglove.export(log_file, out)
+    except ValueError as e:
+        _fail(str(e))
     typer.echo(f"wrote {out}: " + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
 
 
@@ -602,10 +635,23 @@ def bench(
     from rich.console import Console
     from rich.table import Table
 
+    from .launcher import TRANSPORTS
+
+    if repeat < 1:
+        _fail(f"--repeat: expected at least 1 run, got {repeat}")
+    for t in transport:
+        if t not in TRANSPORTS:
+            _fail(f"--transport: expected one of {', '.join(TRANSPORTS)}, got {t!r}")
+    if out.exists() and not out.is_dir():
+        _fail(f"--out {out}: expected a folder (for the measured runs' logs), and that is a file")
     if replay_log is not None:
         from analysis.replay import verify
 
-        runs = [verify(replay_log) for _ in range(repeat)]
+        _need_file(replay_log)
+        try:
+            runs = [verify(replay_log) for _ in range(repeat)]
+        except ValueError as e:
+            _fail(str(e))
         best = min(runs, key=lambda v: v.seconds)
         Console().print(f"replay --verify of {replay_log}: {best.records} messages + {best.receptions} receptions; "
                         f"best of {repeat}: {best.seconds:.3f} s = {best.records / best.seconds:,.0f} messages/s, "
@@ -675,6 +721,10 @@ def main() -> None:
     except (typer.Abort, KeyboardInterrupt):
         typer.echo("interrupted", err=True)
         sys.exit(130)
+    except OSError as e:  # a file or folder that cannot be read or written (what the user named, mostly)
+        where = e.filename if e.filename is not None else ""
+        typer.echo(f"error: {where}{': ' if where else ''}{e.strerror or e}", err=True)
+        sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 
 

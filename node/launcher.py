@@ -31,7 +31,7 @@ from analysis import summary as summary_mod
 from .forkserver import Forked, ForkServer
 from .recorder import McapRecorder
 from .scenario import Scenario
-from .wire import Malformed, decode_event, decode_json, decode_result, key_robot
+from .wire import Malformed, decode_event, decode_json, decode_result, key_robot, run_id_of, run_id_problem
 
 log = logging.getLogger(__name__)
 
@@ -211,7 +211,9 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
     out = Path(opts.out)
     if opts.record:
         out.mkdir(parents=True, exist_ok=True)
-    run_id = opts.run_id or f"{scenario.name}-{uuid.uuid4().hex[:8]}".replace("/", "-").replace("*", "-")
+    run_id = opts.run_id or run_id_of(f"{scenario.name}-{uuid.uuid4().hex[:8]}")
+    if run_id_problem(run_id):
+        raise ValueError(f"run id {run_id!r}: expected {run_id_problem(run_id)}")
     if opts.transport == "inproc":
         summary = _launch_inproc(scenario, opts, out, run_id)
     else:
@@ -223,10 +225,16 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
              "robot": k, "groups": None, **summary_mod.recovery(scenario, summary["per_round"], tick)})
     if opts.baseline and scenario.chaos.app == "alloc" and (scenario.faults or opts.kill):
         summary.update(_baseline(scenario, summary))
-    if opts.bound_s > 0 and scenario.chaos.app == "alloc" and scenario.task_list():
-        summary["bound"] = _bound(scenario, summary, opts.bound_s)
-    if opts.record:
+    if opts.record:  # (written before the bound is sought: a failure there loses nothing of the run)
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if opts.bound_s > 0 and scenario.chaos.app == "alloc" and scenario.task_list():
+        try:
+            summary["bound"] = _bound(scenario, summary, opts.bound_s)
+        except Exception as e:  # (OR-Tools on an instance it cannot take: the run stands without its bound)
+            log.warning("no bound for this run: %s: %s", type(e).__name__, e)
+            summary["bound"] = {"error": f"{type(e).__name__}: {e}"}
+        if opts.record:
+            (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 

@@ -162,8 +162,12 @@ def _run(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     from .transport.zenoh_bus import make_config, run_recorder, run_robot
+    from .wire import run_id_of, run_id_problem
 
-    run_id = args.run_id or sc.name
+    run_id = args.run_id or run_id_of(sc.name)
+    if run_id_problem(run_id):
+        print(f"error: --run {run_id!r}: expected {run_id_problem(run_id)}", file=sys.stderr)
+        return 2
     if args.command == "node":
         if not 0 <= args.id < sc.n:
             print(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {args.id}", file=sys.stderr)

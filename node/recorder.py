@@ -44,7 +44,8 @@ class McapRecorder:
                  compression: CompressionType = CompressionType.ZSTD):
         self._own = isinstance(out, str)
         self._f = open(out, "wb") if isinstance(out, str) else out
-        self.w = Writer(self._f, chunk_size=chunk_size, compression=compression)
+        # (enable_data_crcs: a checksum of the whole data section, metadata included, which replay checks)
+        self.w = Writer(self._f, chunk_size=chunk_size, compression=compression, enable_data_crcs=True)
         self.w.start(profile="", library=f"mrta {__version__}")
         self.tick_ns = scenario.tick_us * 1000
         self.w.add_metadata("run", {

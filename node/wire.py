@@ -273,3 +273,21 @@ def key_robot(key: str) -> int | None:
     """The robot id a key ends in (``mrta/<run>/<topic>/<k>``), or None."""
     tail = key.rsplit("/", 1)[-1]
     return int(tail) if tail.isdigit() else None
+
+
+RUN_ID_FORBIDDEN = frozenset("/*$#? \t\r\n")  # (Zenoh's key expression syntax: a run id is one chunk of a key)
+
+
+def run_id_problem(run_id: str) -> str | None:
+    """Why ``run_id`` cannot be a run id (one chunk of every key: ``mrta/<run>/...``), or None."""
+    if not run_id:
+        return "a run id that is not empty"
+    bad = sorted(set(run_id) & RUN_ID_FORBIDDEN)
+    if bad:
+        return f"a run id without {' '.join(repr(c) for c in bad)} (Zenoh key syntax)"
+    return None
+
+
+def run_id_of(name: str) -> str:
+    """A run id made from a scenario name: every character a key cannot hold replaced by '-'."""
+    return "".join("-" if c in RUN_ID_FORBIDDEN else c for c in name) or "run"

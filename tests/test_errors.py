@@ -246,3 +246,57 @@ def test_process_commands_have_the_apps_help_style_and_the_launchers_fast_path_t
     for o in proc.OPTIONS["node"]:
         if o.flag:
             assert o.flag in typer_help and o.flag in fast, o.flag
+
+
+@pytest.mark.parametrize("args, says", [
+    (["bench", "--repeat", "0"], "--repeat: expected at least 1 run"),
+    (["bench", "--transport", "pigeon"], "--transport: expected one of"),
+    (["bench", "--replay", "no-such.mcap"], "no-such.mcap: no such file"),
+    (["compose", "--robots", "1000000"], "--robots: expected an integer in 1..4096"),
+    (["compose", "--run", "a/b#c"], "--run 'a/b#c': expected a run id without '#' '/'"),
+    (["sweep", "--jobs", "-1"], "--jobs: expected at least 1 worker process"),
+    (["run", "scenarios/line.toml", "--bound", "inf"], "--bound: expected seconds in 0..86400"),
+    (["run", "scenarios/line.toml", "--kill", "1@1", "--kill", "1@2"], "--kill: robot 1 given twice"),
+    (["run", "scenarios/paper-static.toml", "--tasks", "0", "--transport", "inproc"], "--tasks 0 (with "),
+    (["run", "scenarios/line.toml", "--seed", "-1"], "--seed: scenario.seed: expected an integer >= 0"),
+    (["bound", "scenarios/paper-static.toml", "--time-limit", "nan"], "--time-limit: expected seconds > 0"),
+    (["report", "scenarios/line.toml", "-o", "/dev/null"], "expected a file to write"),
+])
+def test_options_out_of_range_are_one_line_errors(args, says):
+    _one_line_error(run_mrta(*args), says)
+
+
+def test_a_sweep_cell_that_cannot_run_is_refused_before_any_runs(tmp_path):
+    from analysis import sweep
+
+    out = tmp_path / "t.csv"
+    cells = sweep.grid(["dbta"], ["static"], [4], [1], 4) + sweep.grid(["aata"], ["static"], [3], [1], 60)
+    with pytest.raises(sweep.SweepError, match=r"cell chaos/aata/static/3/60/1/fixed/ cannot run: .*at most 53 robots"):
+        sweep.sweep(cells, out, jobs=1)
+    assert not out.exists() or out.read_text().count("\n") <= 1  # (nothing ran)
+
+
+def test_a_scenario_name_a_key_cannot_hold_still_runs_over_zenoh(tmp_path):
+    text = open("scenarios/line.toml").read().replace('name = "line"', 'name = "line #2? $x"')
+    text = text.replace("count = 8", "count = 3").replace("rounds = 2", "rounds = 1")
+    path = tmp_path / "odd.toml"
+    path.write_text(text)
+    p = run_mrta("run", str(path), "--out", str(tmp_path / "run"), "--quiet")
+    assert p.returncode == 0, p.stderr[-800:]
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["per_round"][0]["nodes_complete"] == 3 and "#" not in s["run_id"] and "$" not in s["run_id"]
+
+
+def test_a_bound_that_fails_leaves_the_run_and_its_summary(tmp_path, monkeypatch):
+    from node import launcher
+    from node.scenario import load
+
+    def no_bound(*a, **k):
+        raise OverflowError("an instance OR-Tools cannot take")
+
+    monkeypatch.setattr(launcher, "_bound", no_bound)
+    sc = load("scenarios/paper-static.toml").with_overrides(robots=4, tasks=4)
+    s = launcher.launch(sc, launcher.RunOptions(out=tmp_path, transport="inproc", bound_s=1.0))
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["bound"] == {"error": "OverflowError: an instance OR-Tools cannot take"} == s["bound"]
+    assert on_disk["tasks_allocated"] == 4 and (tmp_path / "run.mcap").exists()
