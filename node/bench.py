@@ -114,9 +114,15 @@ def _cpu_per_robot_tick(summary: dict, n: int, launcher_s: float, children_s: fl
         return {}
     robots = summary["timing"].get("robot_cpu_s")
     per = lambda s: round(1e6 * s / ticks, 1)  # noqa: E731
+    # per robot-tick with the radio on: a robot that is off (its round over) costs nothing per
+    # tick, and how many are off in an active tick depends on the topology, not the transport
+    on = summary["timing"].get("robot_ticks_on") or 0
+    received = sum(summary.get("messages_received", {}).values())
     return {"robot_cpu_us_per_robot_tick": per(robots) if robots is not None else None,
             "launcher_cpu_us_per_robot_tick": per(launcher_s),
-            "recorder_cpu_us_per_robot_tick": per(children_s - robots) if robots is not None else None}
+            "recorder_cpu_us_per_robot_tick": per(children_s - robots) if robots is not None else None,
+            "robot_cpu_us_per_on_tick": round(1e6 * robots / on, 1) if robots is not None and on else None,
+            "records_per_on_tick": round(received / on, 2) if on else None}
 
 
 def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path) -> list[dict]:
@@ -162,7 +168,7 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
             # processes, this process (launcher and router), the recorder and the fork server
             **{k: med([c[k] for c in per_tick if c.get(k) is not None])
                for k in ("robot_cpu_us_per_robot_tick", "launcher_cpu_us_per_robot_tick",
-                         "recorder_cpu_us_per_robot_tick")},
+                         "recorder_cpu_us_per_robot_tick", "robot_cpu_us_per_on_tick", "records_per_on_tick")},
             # per robot process (zenoh): resident, proportional, private MB; threads; the machine's rise
             **{k: med([m[k] for m in mem if k in m]) for k in ("robot_rss_mb", "robot_pss_mb", "robot_private_mb",
                                                                "robot_threads", "machine_rise_mb")},

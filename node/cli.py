@@ -682,7 +682,8 @@ def bench(
               "virtual s", "wall per virtual s", "messages per robot per active tick",
               "robot MB: resident / private (median)", "machine MB in use (rise)",
               "launcher+router CPU us per message",
-              "CPU us per robot-tick: robots / launcher+router / recorder"]:
+              "CPU us per robot-tick: robots / launcher+router / recorder",
+              "robot CPU us per robot-tick on (records)"]:
         table.add_column(h, justify="right")
     for r in rows:
         table.add_row(r["transport"], f"{r['active_ticks_per_s']:.0f}",
@@ -695,7 +696,9 @@ def bench(
                       f"{r['launcher_cpu_us_per_message']:.1f}" if r["launcher_cpu_us_per_message"] is not None else "-",
                       " / ".join(f"{r[k]:.0f}" if r[k] is not None else "-" for k in (
                           "robot_cpu_us_per_robot_tick", "launcher_cpu_us_per_robot_tick",
-                          "recorder_cpu_us_per_robot_tick")))
+                          "recorder_cpu_us_per_robot_tick")),
+                      f"{r['robot_cpu_us_per_on_tick']:.0f} ({r['records_per_on_tick']:.2f})"
+                      if r["robot_cpu_us_per_on_tick"] is not None else "-")
     Console().print(table)
     if as_json:
         print(json.dumps(rows, indent=2))

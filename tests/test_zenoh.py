@@ -411,6 +411,9 @@ def test_bench_reports_the_launchers_cpu_per_message(tmp_path):
     assert row["robot_cpu_us_per_robot_tick"] > 0 and row["recorder_cpu_us_per_robot_tick"] > 0
     assert row["launcher_cpu_us_per_robot_tick"] == round(
         1e6 * row["launcher_cpu_s"] / (row["active_ticks"] * load("scenarios/line.toml").n), 1)
+    # and per robot-tick with the radio on (robots whose round is over are off in some active ticks)
+    assert row["robot_cpu_us_per_on_tick"] >= row["robot_cpu_us_per_robot_tick"]
+    assert row["records_per_on_tick"] >= row["messages_per_robot_tick"] > 0
 
 
 def test_bench_measures_the_memory_of_every_robot_process():
