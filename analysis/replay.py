@@ -30,7 +30,7 @@ from typing import Callable
 from node import radio
 from node.radio import Rx, Tx
 from node.scenario import Scenario, parse
-from node.wire import HORIZON_END, TX, Malformed
+from node.wire import HORIZON_END, TX, Malformed, run_id_problem
 
 from . import summary as summary_mod
 from .log import Log
@@ -291,7 +291,11 @@ def publish(path: str | Path, connect: list[str], speed: float, run_id: str | No
     from node.transport.zenoh_bus import make_config, open_session
 
     log = Log.read(path)
-    run = run_id or log.metadata.get("run", {}).get("run_id", "replay")
+    if "run" not in log.metadata:
+        raise ValueError(f"{path}: no 'run' metadata record (not an mrta log?)")
+    run = run_id or log.metadata["run"].get("run_id", "replay")
+    if run_id_problem(run):
+        raise ValueError(f"{path}: run id {run!r} (the log's, or --run): expected {run_id_problem(run)}")
     msgs = sorted(log.messages, key=lambda m: m.log_time_ns)  # stable: file order within a time
     sent = 0
     with open_session(make_config("client", connect=connect, connect_timeout_ms=30_000)) as session:

@@ -327,6 +327,8 @@ def replay(
     _need_file(log_file)
     if not verify and not publish and foxglove is None:
         _fail("say --verify, --publish and/or --foxglove PORT")
+    if not (speed == 0 or 1e-3 <= speed <= 1e6):  # (nan fails too)
+        _fail(f"--speed: expected 0 (as fast as possible) or a factor in 0.001..1000000, got {speed}")
     if verify and summary is not None and not summary.is_file():
         _fail(f"--summary {summary}: no such file")
     code = 0
@@ -362,11 +364,15 @@ def replay(
             console.print("summary: no summary.json beside the log (give --summary to compare)")
         code = 0 if v.ok else 1
     if publish:
+        from .wire import run_id_problem
+
         if not connect:
             _fail("--publish: give the bus to publish on with --connect tcp/HOST:PORT")
+        if run_id is not None and run_id_problem(run_id):
+            _fail(f"--run {run_id!r}: expected {run_id_problem(run_id)}")
         try:
             n = replay_mod.publish(log_file, connect, speed, run_id)
-        except BusError as e:
+        except (BusError, ValueError) as e:
             _fail(str(e))
         console.print(f"published {n} messages")
     if foxglove is not None:
@@ -472,17 +478,27 @@ def secure_config_cmd(
     """Write a secured deployment: TLS certificates, a random password per robot, router and client configs."""
     from .secure import write_material
 
-    if robots < 1:
-        _fail(f"--robots: expected at least 1, got {robots}")
+    if not 1 <= robots <= 4096:
+        _fail(f"--robots: expected an integer in 1..4096 (robots.count's range), got {robots}")
+    if out_dir.exists() and not out_dir.is_dir():
+        _fail(f"-o {out_dir}: expected a folder to write, and that is a file")
     if (out_dir / "users.txt").exists() and not force:
         _fail(f"{out_dir} already holds passwords and certificates; give --force to replace them")
-    if not listen.startswith("tls/"):
-        _fail(f"--listen: expected a tls/HOST:PORT endpoint, got {listen!r}")
+    if out_dir.is_dir() and not (out_dir / "users.txt").exists() and any(out_dir.iterdir()):
+        _fail(f"-o {out_dir}: the folder holds other files (it would be made private, 0700); give an empty or new one")
+    proto, _, addr = listen.partition("/")
+    host_part, _, port = addr.rpartition(":")
+    if proto != "tls" or not host_part or not port.isdigit() or not 1 <= int(port) <= 65535:
+        _fail(f"--listen: expected a tls/HOST:PORT endpoint (port 1..65535), got {listen!r}")
+    if force:  # (the old run's client configs of robots beyond --robots would keep stale passwords)
+        for old in out_dir.glob("robot*.json5"):
+            if old.stem.removeprefix("robot").isdigit() and int(old.stem.removeprefix("robot")) >= robots:
+                old.unlink()
     m = write_material(out_dir, robots, hosts=host or ["localhost", "127.0.0.1", "router"], listen=listen)
     typer.echo(f"wrote {m.folder}: router.json5, users.txt, ca.pem, router-cert.pem, router-key.pem and a client "
                f"config per user ({robots} robots + recorder)\n"
                f"router:  mrta router --config {m.router_config}\n"
-               f"robot k: mrta node SCENARIO --id K --connect tls/HOST:7447 --config {m.folder}/robotK.json5")
+               f"robot k: mrta node SCENARIO --id K --connect tls/HOST:{port} --config {m.folder}/robotK.json5")
 
 
 @app.command()

@@ -13,6 +13,7 @@ import argparse
 import logging
 import os
 import sys
+from pathlib import Path
 from typing import Any, NamedTuple
 
 from .errors import BusError
@@ -64,7 +65,12 @@ OVERRIDES = ("robots", "seed", "strategy", "tasks", "pattern", "protocol", "mobi
 
 def scenario_of(args: argparse.Namespace):
     """The scenario a process runs: its file with the overrides it was given."""
-    return load(args.scenario).with_overrides(**{k: getattr(args, k) for k in OVERRIDES})
+    try:
+        return load(args.scenario).with_overrides(**{k: getattr(args, k) for k in OVERRIDES})
+    except ScenarioError as e:
+        if e.source != "--ranges":  # (with_overrides names the sweep's option for a range)
+            raise
+        raise ScenarioError("--range-m", e.field, e.expected, e.got) from None
 
 
 OPTIONS = {
@@ -137,7 +143,36 @@ def run(args: argparse.Namespace) -> int:
         return 130
 
 
+# the options' ranges (finite; nan fails too): seconds, metres
+LIMITS = {"connect_timeout": (3600.0, "seconds"), "start_timeout": (86_400.0, "seconds"),
+          "stall_timeout": (86_400.0, "seconds"), "arrive_m": (1e6, "metres")}
+
+
+def bad_option(args: argparse.Namespace) -> str | None:
+    """What is wrong with a process command's options (the typer front end does not enforce
+    choices or ranges; argparse only types), or None."""
+    for o in OPTIONS[args.command]:
+        v = getattr(args, o.dest, None)
+        if v is None:
+            continue
+        if o.choices and v not in o.choices:
+            return f"{o.flag}: expected one of {', '.join(o.choices)}, got {v!r}"
+        if o.dest in LIMITS:
+            hi, unit = LIMITS[o.dest]
+            if not 0 < v <= hi:
+                return f"{o.flag}: expected {unit} > 0 and <= {hi:g}, got {v}"
+    if args.command != "router" and (args.user is None) != (args.password is None):
+        given, missing = ("--user", "--password") if args.password is None else ("--password", "--user")
+        return (f"{given} without {missing}: give both (or $MRTA_USER and $MRTA_PASSWORD), or neither and a "
+                "--config that carries the login")
+    return None
+
+
 def _run(args) -> int:
+    why = bad_option(args)
+    if why is not None:
+        print(f"error: {why}", file=sys.stderr)
+        return 2
     if args.command == "router":
         from .deploy import run_router
 
@@ -179,6 +214,15 @@ def _run(args) -> int:
                          start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout,
                          realtime=args.realtime, arrive_m=args.arrive_m, rejoin=args.rejoin)
     logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
+    out = Path(args.out)
+    if out.exists() and not out.is_file():
+        print(f"error: --out {out}: expected an MCAP file to write, and that is not a file", file=sys.stderr)
+        return 2
+    if out.exists():  # a log is never replaced silently: the one there is kept beside, renamed
+        kept = next(out.with_name(f"{out.name}.{k}") for k in range(1, 1 << 30) if not out.with_name(f"{out.name}.{k}").exists())
+        out.rename(kept)
+        logging.warning("--out %s existed: kept as %s", out, kept)
+    out.parent.mkdir(parents=True, exist_ok=True)
     return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config,
                                    connect_timeout_ms=int(args.connect_timeout * 1000),
                                    user=args.user, password=args.password), args.out,

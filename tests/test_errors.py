@@ -300,3 +300,41 @@ def test_a_bound_that_fails_leaves_the_run_and_its_summary(tmp_path, monkeypatch
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["bound"] == {"error": "OverflowError: an instance OR-Tools cannot take"} == s["bound"]
     assert on_disk["tasks_allocated"] == 4 and (tmp_path / "run.mcap").exists()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "foo"], "--connect foo: Zenoh refuses it (Endpoints must"),
+    (["router", "--listen", "tcp/"], "--listen tcp/: Zenoh refuses it"),
+    (["router", "--config", "no-such.json5"], "--config no-such.json5: no such file"),
+    (["router", "--config", "README.md"], "--config README.md: not a Zenoh JSON5 config Zenoh accepts"),
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "-1"],
+     "--connect-timeout: expected seconds > 0 and <= 3600"),
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "tcp/127.0.0.1:9", "--start-timeout", "nan"],
+     "--start-timeout: expected seconds > 0"),
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "tcp/127.0.0.1:9", "--stall-timeout", "-1"],
+     "--stall-timeout: expected seconds > 0"),
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "tcp/127.0.0.1:9", "--mode", "router"],
+     "--mode: expected one of client, peer"),
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "tcp/127.0.0.1:9", "--user", "robot0"],
+     "--user without --password"),
+    (["node", "scenarios/line.toml", "--id", "0", "--connect", "tcp/127.0.0.1:9", "--range-m", "nan"],
+     "--range-m: radio.range_m"),
+    (["record", "scenarios/line.toml", "--connect", "tcp/127.0.0.1:9", "--out", "scenarios"],
+     "--out scenarios: expected an MCAP file to write"),
+    (["replay", "scenarios/line.toml", "--publish", "--connect", "tcp/127.0.0.1:9"], "no 'run' metadata record"),
+    (["replay", "scenarios/line.toml", "--publish", "--connect", "tcp/127.0.0.1:9", "--speed", "nan"], "--speed: expected"),
+    (["secure-config", "--robots", "100000", "-o", "/nonexistent-mrta"], "--robots: expected an integer in 1..4096"),
+    (["secure-config", "--listen", "tls/", "-o", "/nonexistent-mrta"], "--listen: expected a tls/HOST:PORT endpoint"),
+    (["secure-config", "-o", "scenarios"], "-o scenarios: the folder holds other files"),
+])
+def test_process_commands_and_their_configs_refuse_bad_values_in_one_line(args, says):
+    _one_line_error(run_mrta(*args), says)
+
+
+def test_a_recorder_never_writes_over_a_log(tmp_path):
+    log = tmp_path / "run.mcap"
+    log.write_bytes(b"an earlier run's log")
+    p = run_mrta("record", "scenarios/line.toml", "--connect", f"tcp/127.0.0.1:{free_port()}", "--connect-timeout", "1",
+                 "--out", str(log))
+    assert p.returncode == 2  # (no router there)
+    assert (tmp_path / "run.mcap.1").read_bytes() == b"an earlier run's log" and "kept as" in p.stderr

@@ -86,18 +86,38 @@ def make_config(mode: str, connect: list[str] | tuple = (), listen: list[str] | 
     """One place builds every Zenoh config: a broker-configs file (optional) plus overrides.
 
     ``connect_timeout_ms`` makes opening the session keep retrying the endpoints that long
-    (a robot started before its router)."""
-    conf = zenoh.Config.from_file(str(file)) if file else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if connect_timeout_ms is not None:
-        conf.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_ms)))
-    if user is not None:  # user/password authentication against a secured router
-        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    (a robot started before its router). What Zenoh refuses (a config file it cannot read, an
+    endpoint it cannot parse) is a :class:`BusError` naming the option or the file."""
+    def zenoh_says(e: Exception) -> str:  # (Zenoh's message, without the Rust source location)
+        msg = str(e).split(" at /", 1)[0].removeprefix("Json5Err(Message { msg: \"")
+        return msg.splitlines()[0][:200] if msg else type(e).__name__
+
+    if file:
+        path = Path(file)
+        if not path.is_file():
+            raise BusError(f"--config {file}: no such file")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except Exception as e:  # (zenoh.ZError; pyo3 panics are BaseException, not caught)
+            raise BusError(f"--config {file}: not a Zenoh JSON5 config Zenoh accepts ({zenoh_says(e)})") from None
+    else:
+        conf = zenoh.Config()
+    for option, key, value in (("--mode", "mode", mode),
+                               ("--connect", "connect/endpoints", list(connect) if connect else None),
+                               ("--connect-timeout", "connect/timeout_ms",
+                                int(connect_timeout_ms) if connect_timeout_ms is not None else None),
+                               # user/password authentication against a secured router
+                               ("--user", "transport/auth/usrpwd/user", user),
+                               ("--password", "transport/auth/usrpwd/password",
+                                (password or "") if user is not None else None),
+                               ("--listen", "listen/endpoints", list(listen) if listen else None)):
+        if value is None:
+            continue
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except Exception as e:
+            shown = "(not shown)" if option == "--password" else " ".join(value) if isinstance(value, list) else value
+            raise BusError(f"{option} {shown}: Zenoh refuses it ({zenoh_says(e)})") from None
     conf.insert_json5("scouting/multicast/enabled", "false")
     for key, value in (("transport/link/tx/batch_size", BATCH_BYTES),
                        ("transport/link/rx/buffer_size", BATCH_BYTES * RX_BUFFERS)):
