@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import random
 from dataclasses import replace
+from .studies import count
 
 
 def cases(n: int, seed: int = 5) -> list[tuple[int, int, int, str]]:
@@ -55,7 +56,7 @@ def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m analysis.agreement_study", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cases", type=int, default=150)
+    ap.add_argument("--cases", type=count(1, 100_000), default=150)
     ap.add_argument("--strategies", default="dbta,rdbta")
     ap.add_argument("--lossy", action="store_true", help="the 25-robot static setup with frames lost")
     ap.add_argument("--dynamic", action="store_true", help="the 25-robot continuous and spiking patterns")
@@ -87,4 +88,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .studies import run as run_study
+
+    run_study(main)

@@ -15,6 +15,10 @@ import statistics
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from node.scenario import STRATEGIES
+
+from .studies import count
+
 REPO = Path(__file__).resolve().parent.parent
 VICTIMS = {
     "row-crossing set (3,7,11,17,22: splits the grid)": [3, 7, 11, 17, 22],
@@ -64,7 +68,9 @@ def markdown(rows: list[dict]) -> str:
         vals = [float(r[k]) for r in rs if r[k] not in (None, "")]
         return statistics.mean(vals) if vals else float("nan")
     for (case, strategy), rs in groups.items():
-        out.append(f"| {case} | {strategy} | {max(int(r['rounds_to_recover_max']) for r in rs)} | "
+        recover = [r["rounds_to_recover_max"] for r in rs]  # ("": a run that never recovered)
+        worst = "never" if "" in recover or None in recover else max(int(x) for x in recover)
+        out.append(f"| {case} | {strategy} | {worst} | "
                    f"{m(rs, 'tasks_completed'):.0f} / {m(rs, 'tasks_lost'):.0f} | {m(rs, 'tasks_reallocated'):.1f} | "
                    f"{m(rs, 'duplicated_tasks'):.1f} | {m(rs, 'makespan_s'):.0f} ({m(rs, 'baseline_makespan_s'):.0f}) | "
                    f"{m(rs, 'convergence_s'):.1f} ({m(rs, 'baseline_convergence_s'):.1f}) | "
@@ -75,26 +81,41 @@ def markdown(rows: list[dict]) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("-o", "--out", default="out/faults.csv")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=count(1, 10_000), default=5)
     p.add_argument("--strategies", default="dbta,ibta,aata")
     p.add_argument("--markdown", action="store_true", help="print the table of means (from --out if it exists)")
     a = p.parse_args()
     out = Path(a.out)
+    if out.exists() and not out.is_file():
+        p.error(f"-o {out}: expected a CSV file, and that is not a file")
+    strategies = [s for s in a.strategies.split(",") if s]
+    bad = [s for s in strategies if s not in STRATEGIES or s == "none"]
+    if bad or not strategies:
+        p.error(f"--strategies: unknown {bad or strategies} (expected some of {', '.join(STRATEGIES[1:])})")
     if not (a.markdown and out.exists()):
         cases = [*VICTIMS, PARTITION[0]]
-        jobs = [(c, s, seed) for c in cases for s in a.strategies.split(",") for seed in range(1, a.seeds + 1)]
+        jobs = [(c, s, seed) for c in cases for s in strategies for seed in range(1, a.seeds + 1)]
         with ProcessPoolExecutor(os.cpu_count() or 1) as pool:
             rows = list(pool.map(cell, *zip(*jobs)))
         out.parent.mkdir(parents=True, exist_ok=True)
-        with out.open("w", newline="") as f:
+        part = out.with_name(f".{out.name}.part")  # (renamed over --out once written whole)
+        with part.open("w", newline="") as f:
             w = csv.DictWriter(f, FIELDS)
             w.writeheader()
             w.writerows(rows)
+        part.replace(out)
         print(f"wrote {out} ({len(rows)} runs)")
-    with out.open() as f:
-        rows = list(csv.DictReader(f))
+    try:
+        with out.open(encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+    except UnicodeDecodeError:
+        raise ValueError(f"{out}: not a CSV table of this study (not UTF-8 text)") from None
+    if rows and not set(FIELDS) <= set(rows[0]):
+        raise ValueError(f"{out}: not a CSV table of this study (columns {', '.join(FIELDS)})")
     print(markdown(rows))
 
 
 if __name__ == "__main__":
-    main()
+    from .studies import run as run_study
+
+    run_study(main)

@@ -23,6 +23,7 @@ from collections import Counter
 from pathlib import Path
 
 from node.wire import HORIZON_END, LISTEN, AirRecord, encode_air, encode_rx
+from .studies import count
 
 KINDS = ("event-garbage", "event-types", "event-other-key", "event-unknown-robot",
          "result-garbage", "result-types", "result-other-key", "result-forged",
@@ -149,10 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     from node.scenario import load
     ap = argparse.ArgumentParser(prog="python -m analysis.hostile", description=__doc__.split("\n\n")[0])
     ap.add_argument("scenario", nargs="?", default="scenarios/paper-static.toml")
-    ap.add_argument("--robots", type=int, default=25)
+    ap.add_argument("--robots", type=count(1, 4096), default=25)
     ap.add_argument("--strategy", default="dbta")
-    ap.add_argument("--tasks", type=int, default=30)
-    ap.add_argument("--messages", type=int, default=10_000)
+    ap.add_argument("--tasks", type=count(1, 100_000), default=30)
+    ap.add_argument("--messages", type=count(1, 10_000_000), default=10_000)
     ap.add_argument("--secure", action="store_true")
     ap.add_argument("-o", "--out", default="out/hostile")
     args = ap.parse_args(argv)
@@ -216,4 +217,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .studies import run as run_study
+
+    run_study(main)

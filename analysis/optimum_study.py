@@ -22,6 +22,7 @@ import statistics
 from pathlib import Path
 
 from . import sweep as sweep_mod
+from .studies import count, counts, seconds
 
 STRATEGIES = ("dbta", "ibta", "aata", "pdbta", "rdbta")
 BOUND_COLUMNS = ("pattern", "tasks", "robots", "seed", "optimal_makespan_s", "lower_bound_s", "greedy_makespan_s",
@@ -155,16 +156,16 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m analysis.optimum_study", description=__doc__.split("\n\n")[0])
     ap.add_argument("-o", "--out", default="docs/results/optimum.csv")
-    ap.add_argument("--seeds", type=int, default=15)
-    ap.add_argument("--tasks", default="20,60,140")
+    ap.add_argument("--seeds", type=count(1, 10_000), default=15)
+    ap.add_argument("--tasks", type=counts, default=[20, 60, 140])
     ap.add_argument("--patterns", default="static")
     ap.add_argument("--strategies", default=",".join(STRATEGIES))
-    ap.add_argument("--robots", type=int, default=25)
-    ap.add_argument("--time-limit", type=float, default=10.0)
+    ap.add_argument("--robots", type=count(1, 4096), default=25)
+    ap.add_argument("--time-limit", type=seconds(), default=10.0)
     ap.add_argument("--figure", default="docs/figures/pareto.png")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    tasks = [int(x) for x in args.tasks.split(",")]
+    tasks = args.tasks
     patterns = args.patterns.split(",")
     seeds = list(range(1, args.seeds + 1))
     cells = sweep_mod.grid(args.strategies.split(","), patterns, tasks, seeds, args.robots)
@@ -186,4 +187,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .studies import run as run_study
+
+    run_study(main)

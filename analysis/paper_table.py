@@ -9,6 +9,7 @@ robot code as the Zenoh processes) over ``--seeds`` seeds, then DBTA_2..5 with 1
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import json
 import statistics
 import sys
@@ -16,6 +17,7 @@ import time
 
 from node.launcher import RunOptions, launch
 from node.scenario import load
+from .studies import count
 
 METRICS = ("makespan_s", "convergence_s", "radio_on_s", "energy_mj", "conflicts", "unallocated")
 
@@ -35,14 +37,19 @@ def run_cell(path: str, strategy: str, tasks: int, robots: int, seeds: list[int]
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--tasks", type=int, default=140)
-    ap.add_argument("--robots", type=int, default=25)
+    ap.add_argument("--seeds", type=count(1, 10_000), default=5)
+    ap.add_argument("--tasks", type=count(1, 100_000), default=140)
+    ap.add_argument("--robots", type=count(1, 4096), default=25)
     ap.add_argument("--pattern", default="static")
     ap.add_argument("--out", default="out/paper-table")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
     args = ap.parse_args(argv)
     path = f"scenarios/paper-{args.pattern}.toml"
+    if not Path(path).is_file():
+        ap.error(f"--pattern: expected one of static, spiking, continuous (scenarios/paper-<pattern>.toml), "
+                 f"got {args.pattern!r}")
+    if args.json and Path(args.json).exists() and not Path(args.json).is_file():
+        ap.error(f"--json {args.json}: expected a file to write, and that is not a file")
     seeds = list(range(1, args.seeds + 1))
     cells = []
     t0 = time.monotonic()
@@ -66,4 +73,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from .studies import run as run_study
+
+    run_study(main)

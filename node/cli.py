@@ -81,8 +81,8 @@ def _run_folder(out: Path | None, name: str, force: bool) -> Path:
             k += 1
             out = base.with_name(f"{base.name}-{k}")
         return out
-    if out.exists() and not out.is_dir():
-        _fail(f"--out {out}: expected a folder (for run.mcap and summary.json), and that is a file")
+    if out.exists() and not out.is_dir() or any(p.exists() and not p.is_dir() for p in out.parents):
+        _fail(f"--out {out}: expected a folder (for run.mcap and summary.json), and that is (or is inside) a file")
     held = [f for f in ("run.mcap", "summary.json") if (out / f).exists()]
     if held and not force:
         _fail(f"--out {out}: it already holds a run ({', '.join(held)}); give another --out, or --force to replace it")
@@ -329,6 +329,8 @@ def replay(
         _fail("say --verify, --publish and/or --foxglove PORT")
     if not (speed == 0 or 1e-3 <= speed <= 1e6):  # (nan fails too)
         _fail(f"--speed: expected 0 (as fast as possible) or a factor in 0.001..1000000, got {speed}")
+    if foxglove is not None and not 0 <= foxglove <= 65535:
+        _fail(f"--foxglove: expected a port in 0..65535 (0: any free one), got {foxglove}")
     if verify and summary is not None and not summary.is_file():
         _fail(f"--summary {summary}: no such file")
     code = 0
@@ -735,7 +737,7 @@ def main() -> None:
         code = app(prog_name="mrta", standalone_mode=False)
     except tuple(usage_errors) as e:
         where = f"{e.ctx.command_path}: " if getattr(e, "ctx", None) is not None else ""
-        typer.echo(f"error: {where}{e.format_message()} (see -h)", err=True)
+        typer.echo(f"error: {where}{e.format_message() or 'give a command'} (see -h)", err=True)
         sys.exit(2)
     except (typer.Abort, KeyboardInterrupt):
         typer.echo("interrupted", err=True)

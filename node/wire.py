@@ -291,3 +291,17 @@ def run_id_problem(run_id: str) -> str | None:
 def run_id_of(name: str) -> str:
     """A run id made from a scenario name: every character a key cannot hold replaced by '-'."""
     return "".join("-" if c in RUN_ID_FORBIDDEN else c for c in name) or "run"
+
+
+def decode_pose(data: bytes) -> tuple[float, float]:
+    """A pose/<k> message (JSON ``{"x_m": X, "y_m": Y}``, from a car's driver): two finite numbers
+    within the scenario's coordinate bounds; raises Malformed."""
+    from .scenario import MAX_COORD_M
+
+    pose = decode_json(data)
+    if not isinstance(pose, dict):
+        raise Malformed("a pose is a JSON object {x_m, y_m}")
+    xy = pose.get("x_m"), pose.get("y_m")
+    if not all(type(v) in (int, float) and math.isfinite(v) and abs(v) <= MAX_COORD_M for v in xy):
+        raise Malformed(f"a pose's x_m and y_m are numbers within {MAX_COORD_M:g} m of the origin, got {xy!r}")
+    return float(xy[0]), float(xy[1])

@@ -338,3 +338,22 @@ def test_a_recorder_never_writes_over_a_log(tmp_path):
                  "--out", str(log))
     assert p.returncode == 2  # (no router there)
     assert (tmp_path / "run.mcap.1").read_bytes() == b"an earlier run's log" and "kept as" in p.stderr
+
+
+@pytest.mark.parametrize("study, args, says", [
+    ("fault_study", ["--seeds", "0"], "--seeds: expected an integer in 1..10000"),
+    ("optimum_study", ["-o", "/nonexistent-mrta/o.csv", "--time-limit", "nan"], "--time-limit: expected seconds > 0"),
+    ("optimum_study", ["-o", "/nonexistent-mrta/o.csv", "--tasks", "abc"], "--tasks: expected integers"),
+    ("agreement_study", ["--cases", "1", "--strategies", "bogus"], "allocation.strategy: expected one of"),
+    ("paper_table", ["--pattern", "bogus"], "--pattern: expected one of static, spiking, continuous"),
+    ("hostile", ["--robots", "0"], "--robots: expected an integer in 1..4096"),
+])
+def test_the_study_scripts_refuse_bad_options_in_one_line(study, args, says):
+    import sys
+
+    from .hosts import REPO
+
+    p = subprocess.run([sys.executable, "-m", f"analysis.{study}", *args], capture_output=True, text=True, timeout=120,
+                       cwd=REPO)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr[-800:]
+    assert says in p.stderr.strip().splitlines()[-1], p.stderr[-800:]

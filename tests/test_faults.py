@@ -352,3 +352,11 @@ def test_random_fault_schedules_keep_the_invariants(text):
     for r in robots:
         for t, s0, f in r.result()["queue"]:
             assert any(a * slot <= s0 and (f <= b * slot or b == end) for a, b in plan.lives(r.id)), (r.id, t)
+
+
+def test_the_fault_studys_table_says_never_for_a_run_that_never_recovered():
+    from analysis.fault_study import FIELDS, markdown
+
+    rows = [{**{k: "1" for k in FIELDS}, "case": "c", "strategy": "dbta", "rounds_to_recover_max": v} for v in ("2", "")]
+    assert "| c | dbta | never |" in markdown(rows)
+    assert "| c | dbta | 2 |" in markdown(rows[:1])

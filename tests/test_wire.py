@@ -296,3 +296,20 @@ def test_a_record_promising_silence_past_the_runs_end_is_malformed():
     assert r.malformed == 3 and r.shim.cover[0] == 0
     r.receive_air(0, encode_air(AirRecord(0, 0, HORIZON_END, OFF, None, 0.0, 0.0, 0.0)))  # a finished node
     assert r.malformed == 3 and r.shim.cover[0] == HORIZON_END
+
+
+@pytest.mark.parametrize("data", [b'{"x_m": 1e400, "y_m": 0}', b'{"x_m": NaN, "y_m": 0}', b'{"x_m": 1.7e308, "y_m": 0}',
+                                  b'{"x_m": "7", "y_m": 0}', b'{"x_m": true, "y_m": 0}', b'{"x_m": 1}', b"[1, 2]",
+                                  b"not json"])
+def test_a_pose_that_is_not_two_finite_numbers_in_bounds_is_malformed(data):
+    # (a car's driver publishes these; an infinite one crashed a realtime robot, a NaN one won it every bid)
+    from node.wire import decode_pose
+
+    with pytest.raises(Malformed):
+        decode_pose(data)
+
+
+def test_a_pose_decodes_to_floats():
+    from node.wire import decode_pose
+
+    assert decode_pose(b'{"x_m": 3, "y_m": -4.5}') == (3.0, -4.5)

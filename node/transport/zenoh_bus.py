@@ -48,7 +48,7 @@ import zenoh
 from ..errors import BusError
 from ..robot import Robot
 from ..scenario import Scenario
-from ..wire import Malformed, decode_json, decode_result, encode_json, key_robot
+from ..wire import Malformed, decode_json, decode_pose, decode_result, encode_json, key_robot
 
 log = logging.getLogger(__name__)
 
@@ -669,10 +669,11 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     robot.receive_plan(a if a is not None else -1, b)
             elif kind == POSE and real is not None:
                 try:
-                    pose = decode_json(a)
-                    real.on_pose(float(pose["x_m"]), float(pose["y_m"]), pacer.now_us())
-                except (Malformed, KeyError, TypeError, ValueError):
+                    x, y = decode_pose(a)
+                except Malformed:  # (not JSON, not numbers, nan, inf, beyond any scenario's area)
                     state["bad_poses"] += 1
+                else:
+                    real.on_pose(x, y, pacer.now_us())
 
         if rejoin and robot.mobile:
             log.error("robot %d: --rejoin with radio.mobility = 'follow' is not built (where the robot "
