@@ -31,7 +31,7 @@ from node.radio import Rx
 from node.wire import ACTION_NAMES
 
 from . import summary as summary_mod
-from .log import Log
+from .log import Log, check_output
 from .reexec import decode_all
 from .replay import scenario_of
 
@@ -141,9 +141,7 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
     import foxglove
 
     src, dst = Path(src), Path(dst)
-    if dst.exists() and (not dst.is_file() or dst.samefile(src)):
-        raise ValueError(f"{dst}: " + ("that is the run log itself" if dst.is_file() else "expected a file to write")
-                         + "; give another output path")
+    check_output(dst, src, "output path")
     log = Log.read(src)
     sc = scenario_of(log)  # (before anything is written: a log that is not a run's leaves dst as it was)
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -240,7 +238,7 @@ def _build(log: Log, ctx, kept: list | None, sc=None) -> dict[str, int]:
     track: dict[int, dict[int, tuple[float, float]]] = {}  # robot -> round -> position
     events = []
     for m, d in zip(log.messages, decode_all(sc, log.messages)):
-        if d is None or (m.topic == "rx" and d[0] != m.node):
+        if d is None:
             counts["skipped"] = counts.get("skipped", 0) + 1  # (malformed: the verifier's business)
             continue
         if m.topic == "air":

@@ -103,6 +103,14 @@ def _data_section_damage(raw: bytes) -> str | None:
     return None
 
 
+def check_output(out: Path, log_path: str | Path, option: str) -> None:
+    """ValueError when ``out`` may not be written from the log at ``log_path``: it is the log
+    itself, or something other than a file (``option`` names where it was given)."""
+    if out.exists() and (not out.is_file() or out.samefile(log_path)):
+        raise ValueError(f"{out}: " + ("that is the run log itself" if out.is_file() else "expected a file to write")
+                         + f"; give another {option}")
+
+
 def messages(path: str | Path) -> Iterator[LogMessage]:
     yield from Log.read(path).messages
 

@@ -106,9 +106,10 @@ class Reexecution:
 
 def decode_all(sc: Scenario, messages) -> list:
     """Every log message decoded and checked as the robots and the launcher check them: air
-    records (:func:`node.wire.decode_air`, under their robot's key), reception reports, events
-    and results (:func:`node.wire.decode_event`, :func:`~node.wire.decode_result`). None where a
-    message does not decode, is not of these topics, or is under a robot not in the run."""
+    records (:func:`node.wire.decode_air`, under their robot's key), reception reports (of the
+    robot whose key they are under), events and results (:func:`node.wire.decode_event`,
+    :func:`~node.wire.decode_result`). None where a message does not decode, is not of these
+    topics, or is under a robot not in the run or not its own."""
     n, rounds = sc.n, sc.chaos.rounds
     decoded: list = [None] * len(messages)
     for i, m in enumerate(messages):
@@ -118,7 +119,9 @@ def decode_all(sc: Scenario, messages) -> list:
             if m.topic == "air":
                 decoded[i] = decode_air(m.data, expect_node=m.node)
             elif m.topic == "rx":
-                decoded[i] = decode_rx(m.data)
+                rx = decode_rx(m.data)
+                if rx[0] == m.node:
+                    decoded[i] = rx
             elif m.topic == "event":
                 decoded[i] = decode_event(m.data, n, m.node)
             elif m.topic == "result":
@@ -152,9 +155,7 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
             if d.horizon <= end_tick or d.horizon == HORIZON_END:  # (else malformed: no robot took it)
                 air[m.node].append((i, d))
         elif m.topic == "rx":
-            node, entries = d
-            if node == m.node:
-                rx[m.node].append((i, [(t, int(k), tuple(s)) for t, k, s in entries]))
+            rx[m.node].append((i, [(t, int(k), tuple(s)) for t, k, s in d[1]]))
         elif m.topic == "event":
             events[m.node].append((i, d))
         elif m.topic == "result":

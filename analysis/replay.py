@@ -163,10 +163,7 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
                     txs_at[rec.tick].append(Tx(rec.node, rec.x_m, rec.y_m, rec.tx_power_dbm, rec.frame))
                     tx_ticks[rec.node].append(rec.tick)
             elif m.topic == "rx":
-                node, entries = d
-                if node != m.node:
-                    raise Malformed(f"reception report of robot {node} under robot {m.node}")
-                reported[node].extend(entries)
+                reported[m.node].extend(d[1])
             elif m.topic == "event":
                 ev = d
                 if ev.get("kind") == "neighbour_lost":  # not heard from this tick ...
@@ -294,8 +291,8 @@ def publish(path: str | Path, connect: list[str], speed: float, run_id: str | No
     if "run" not in log.metadata:
         raise ValueError(f"{path}: no 'run' metadata record (not an mrta log?)")
     run = run_id or log.metadata["run"].get("run_id", "replay")
-    if run_id_problem(run):
-        raise ValueError(f"{path}: run id {run!r} (the log's, or --run): expected {run_id_problem(run)}")
+    if (why := run_id_problem(run)):
+        raise ValueError(f"{path}: run id {run!r} (the log's, or --run): expected {why}")
     msgs = sorted(log.messages, key=lambda m: m.log_time_ns)  # stable: file order within a time
     sent = 0
     with open_session(make_config("client", connect=connect, connect_timeout_ms=30_000)) as session:

@@ -39,7 +39,7 @@ from node.wire import OFF, TX  # noqa: E402
 
 from . import replay  # noqa: E402
 from .foxglove import position_at, robot_colour  # noqa: E402
-from .log import Log  # noqa: E402
+from .log import Log, check_output  # noqa: E402
 
 # timeline cell codes (the page's legend shows STATE_NAMES in STATE_COLOURS)
 OFF_C, LISTEN_C, LOST_C, RX_C, COLL_C, TX_C = range(6)
@@ -172,8 +172,6 @@ class _Scan:
                     self.tx[rec.node][round_of(rec.tick)].append(rec.tick)
             elif m.topic == "rx":
                 node, entries = d
-                if node != m.node:
-                    continue
                 for t, kind, senders in entries:
                     self.rx[node][round_of(t)].append((t, kind, senders))
                     if kind == Rx.RX:
@@ -412,9 +410,7 @@ def build(path: str | Path) -> str:
 
 def write(path: str | Path, out: str | Path) -> Path:
     out = Path(out)
-    if out.exists() and (not out.is_file() or out.samefile(path)):
-        raise ValueError(f"{out}: " + ("that is the run log itself" if out.is_file() else "expected a file to write")
-                         + "; give another --out")
+    check_output(out, path, "--out")
     page = build(path)  # (in full before anything is written)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(page)

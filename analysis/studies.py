@@ -51,6 +51,7 @@ def counts(text: str) -> list[int]:
 def run(main: Callable[[], int | None]) -> None:
     """Run a study's ``main``: its exit code, or one line and exit 2 for a scenario, option or
     file it cannot use (exit 1 for a file or folder the system refuses)."""
+    from node.errors import os_error_line
     from node.scenario import ScenarioError
 
     from .sweep import SweepError
@@ -61,7 +62,7 @@ def run(main: Callable[[], int | None]) -> None:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     except OSError as e:
-        print(f"error: {e.filename + ': ' if e.filename else ''}{e.strerror or e}", file=sys.stderr)
+        print(os_error_line(e), file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

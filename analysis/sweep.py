@@ -154,16 +154,17 @@ def _row_problem(r: dict) -> str | None:
     return None
 
 
-def _table(path: Path) -> tuple[list[str], list[tuple[int, dict]]]:
-    """The header and the (line, row) pairs of a sweep CSV; SweepError when it is not one (not
-    UTF-8, or columns a sweep does not write), before anything in it is changed."""
+def _table(path: Path) -> tuple[bytes, list[str], list[tuple[int, dict]]]:
+    """The bytes, the header and the (line, row) pairs of a sweep CSV; ValueError when it is not
+    one (not a file, not UTF-8, or columns a sweep does not write)."""
     if not path.is_file():
-        raise SweepError(f"{path}: expected a CSV file to append to, and that is not a file")
+        raise ValueError(f"{path}: expected a sweep's CSV file, and that is not a file")
+    data = path.read_bytes()
     try:
-        text = path.read_bytes().decode("utf-8-sig")  # (a BOM: a table saved by a spreadsheet)
+        text = data.decode("utf-8-sig")  # (a BOM: a table saved by a spreadsheet)
     except UnicodeDecodeError as e:
-        raise SweepError(f"{path}: expected a sweep's CSV table, and it is not UTF-8 text ({e.reason} at byte "
-                         f"{e.start}); give another -o, or move it away") from None
+        raise ValueError(f"{path}: expected a sweep's CSV table, and it is not UTF-8 text ({e.reason} at byte "
+                         f"{e.start})") from None
     reader = csv.DictReader(io.StringIO(text, newline=""))
     rows = [(reader.line_num, r) for r in reader]
     header = list(reader.fieldnames or [])
@@ -171,11 +172,10 @@ def _table(path: Path) -> tuple[list[str], list[tuple[int, dict]]]:
         missing = [c for c in COLUMNS if c not in header and c not in DEFAULTS]
         extra = [c for c in header if c not in COLUMNS]
         if missing or extra:
-            raise SweepError(f"{path}: expected a sweep's CSV table, and its header "
+            raise ValueError(f"{path}: expected a sweep's CSV table, and its header "
                              + "; ".join(x for x in (f"lacks {', '.join(missing)}" if missing else "",
-                                                     f"has {', '.join(extra)}" if extra else "") if x)
-                             + "; give another -o, or move it away (nothing in it was changed)")
-    return header, rows
+                                                     f"has {', '.join(extra)}" if extra else "") if x))
+    return data, header, rows
 
 
 def _done(path: Path, notes: list[str] | None = None) -> set[tuple[str, ...]]:
@@ -185,8 +185,10 @@ def _done(path: Path, notes: list[str] | None = None) -> set[tuple[str, ...]]:
     is appended to ``notes``."""
     if not path.exists():
         return set()
-    header, rows = _table(path)
-    data = path.read_bytes()
+    try:
+        data, header, rows = _table(path)
+    except ValueError as e:  # (before anything in it is changed)
+        raise SweepError(f"{e}; give another -o, or move it away (nothing in it was changed)") from None
     if data and not data.endswith(b"\n"):
         cut = data[data.rfind(b"\n") + 1:]
         with open(path, "r+b") as f:
@@ -288,11 +290,7 @@ def read(path: str | Path, notes: list[str] | None = None) -> list[dict]:
     """The rows of a sweep table, typed (numbers as int and float, "" as None). A row that is not
     one a sweep writes, and a second row of a cell already read, are left out and said in
     ``notes``. ValueError when the file is not a sweep's table."""
-    try:
-        _header, rows = _table(Path(path))
-    except SweepError as e:
-        raise ValueError(str(e).replace("; give another -o, or move it away (nothing in it was changed)", "")
-                         .replace("; give another -o, or move it away", "")) from None
+    _data, _header, rows = _table(Path(path))
     out = []
     seen: set[tuple] = set()
     bad, twice = [], []

@@ -105,10 +105,11 @@ def _children_cpu_s() -> float:
     return u.ru_utime + u.ru_stime
 
 
-def _cpu_per_robot_tick(summary: dict, n: int, launcher_s: float, children_s: float) -> dict:
+def _cpu_per_robot_tick(summary: dict, n: int, launcher_s: float, children_s: float, received: int) -> dict:
     """Where a zenoh run's CPU went, in microseconds per robot-tick (start-up included). The
     robots' own figure comes from the fork server (``timing.robot_cpu_s``); the recorder's is
-    what the other children took (with the fork server's own)."""
+    what the other children took (with the fork server's own). ``received``: the records
+    handed to the robots."""
     ticks = summary["active_ticks"] * n
     if not ticks:
         return {}
@@ -117,7 +118,6 @@ def _cpu_per_robot_tick(summary: dict, n: int, launcher_s: float, children_s: fl
     # per robot-tick with the radio on: a robot that is off (its round over) costs nothing per
     # tick, and how many are off in an active tick depends on the topology, not the transport
     on = summary["timing"].get("robot_ticks_on") or 0
-    received = sum(summary.get("messages_received", {}).values())
     return {"robot_cpu_us_per_robot_tick": per(robots) if robots is not None else None,
             "launcher_cpu_us_per_robot_tick": per(launcher_s),
             "recorder_cpu_us_per_robot_tick": per(children_s - robots) if robots is not None else None,
@@ -144,7 +144,7 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
             if transport == "zenoh" and delivered:
                 launcher.append((cpu, 1e6 * cpu / delivered))
             if transport == "zenoh":
-                per_tick.append(_cpu_per_robot_tick(s, scenario.n, cpu, kids))
+                per_tick.append(_cpu_per_robot_tick(s, scenario.n, cpu, kids, delivered))
         med = lambda xs: statistics.median(xs) if xs else None  # noqa: E731
         startup = [r["timing"]["startup_s"] for r in runs if r["timing"]["startup_s"] is not None]
         rows.append({

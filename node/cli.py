@@ -9,7 +9,7 @@ from typing import NoReturn, Optional
 
 import typer
 
-from .errors import BusError
+from .errors import BusError, os_error_line
 from .scenario import Scenario, ScenarioError, load
 
 def _flags_show_no_type() -> None:
@@ -370,8 +370,8 @@ def replay(
 
         if not connect:
             _fail("--publish: give the bus to publish on with --connect tcp/HOST:PORT")
-        if run_id is not None and run_id_problem(run_id):
-            _fail(f"--run {run_id!r}: expected {run_id_problem(run_id)}")
+        if run_id is not None and (why := run_id_problem(run_id)):
+            _fail(f"--run {run_id!r}: expected {why}")
         try:
             n = replay_mod.publish(log_file, connect, speed, run_id)
         except (BusError, ValueError) as e:
@@ -424,8 +424,8 @@ def compose(
 
     if not 1 <= robots <= 4096:
         _fail(f"--robots: expected an integer in 1..4096 (robots.count's range), got {robots}")
-    if run_id_problem(run_id):
-        _fail(f"--run {run_id!r}: expected {run_id_problem(run_id)}")
+    if (why := run_id_problem(run_id)):
+        _fail(f"--run {run_id!r}: expected {why}")
     text = override_text() if router_override else compose_text(robots, scenario, run_id)
     if str(out) == "-":
         typer.echo(text, nl=False)
@@ -743,8 +743,7 @@ def main() -> None:
         typer.echo("interrupted", err=True)
         sys.exit(130)
     except OSError as e:  # a file or folder that cannot be read or written (what the user named, mostly)
-        where = e.filename if e.filename is not None else ""
-        typer.echo(f"error: {where}{': ' if where else ''}{e.strerror or e}", err=True)
+        typer.echo(os_error_line(e), err=True)
         sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 

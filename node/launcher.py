@@ -212,8 +212,8 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
     if opts.record:
         out.mkdir(parents=True, exist_ok=True)
     run_id = opts.run_id or run_id_of(f"{scenario.name}-{uuid.uuid4().hex[:8]}")
-    if run_id_problem(run_id):
-        raise ValueError(f"run id {run_id!r}: expected {run_id_problem(run_id)}")
+    if (why := run_id_problem(run_id)):
+        raise ValueError(f"run id {run_id!r}: expected {why}")
     if opts.transport == "inproc":
         summary = _launch_inproc(scenario, opts, out, run_id)
     else:

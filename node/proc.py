@@ -200,8 +200,8 @@ def _run(args) -> int:
     from .wire import run_id_of, run_id_problem
 
     run_id = args.run_id or run_id_of(sc.name)
-    if run_id_problem(run_id):
-        print(f"error: --run {run_id!r}: expected {run_id_problem(run_id)}", file=sys.stderr)
+    if (why := run_id_problem(run_id)):
+        print(f"error: --run {run_id!r}: expected {why}", file=sys.stderr)
         return 2
     if args.command == "node":
         if not 0 <= args.id < sc.n:
