@@ -30,6 +30,7 @@ import json
 import os
 import random
 import resource
+import signal
 import time
 
 from .studies import count, run
@@ -72,7 +73,6 @@ def measure(n: int, hops: int, ticks: int, work_kb: int, in_order: bool = False)
                 for k, (r, w) in enumerate(pipes):
                     if k != i:
                         os.close(r)
-                # tick 0: every process has "heard" its neighbours' tick -1 (nothing to wait for)
                 _child(i, n, hops, ticks, work_kb, in_order, pipes[i][0], wfds)
             finally:
                 os._exit(1)
@@ -82,17 +82,24 @@ def measure(n: int, hops: int, ticks: int, work_kb: int, in_order: bool = False)
     for i in range(n):
         deg = sum(1 for j in range(i - hops, i + hops + 1) if j != i and 0 <= j < n)
         os.write(wfds[i], bytes(deg))
-    failed = 0
-    for pid in pids:
-        _, status = os.waitpid(pid, 0)
-        failed += status != 0
+    first_failure, left = None, set(pids)
+    while left:
+        pid, status = os.wait()
+        if pid not in left:  # (a child of the caller's own)
+            continue
+        left.discard(pid)
+        if status != 0 and first_failure is None:  # its neighbours would wait for ever: end them all
+            first_failure = (pids.index(pid), status)
+            for other in left:
+                os.kill(other, signal.SIGKILL)
     wall = time.monotonic() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     for r, w in pipes:
         os.close(r)
         os.close(w)
-    if failed:
-        raise RuntimeError(f"{failed} of {n} processes failed")
+    if first_failure is not None:
+        raise RuntimeError(f"process {first_failure[0]} of {n} failed (wait status {first_failure[1]}); "
+                           "the others were stopped")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return {"robots": n, "work_kb": work_kb, "in_order": in_order, "ticks": ticks, "wall_s": round(wall, 3),
             "ticks_per_s": round(ticks / wall, 1),
@@ -163,6 +170,8 @@ def main() -> int:
         ap.error("--robots: expected counts in 2..1000")
     if not works or min(works) < 0 or max(works) > 65536:
         ap.error("--work-kb: expected sizes in 0..65536")
+    if max(sizes) * max(works) > 4 << 20:
+        ap.error("--robots x --work-kb: more than 4 GB of working sets in all")
     if not a.json:
         print(f"{'robots':>6} {'work KB':>7} {'ticks/s':>9} {'CPU us/step':>11} {'sys us/step':>11}")
     for _ in range(a.repeat):

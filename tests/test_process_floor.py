@@ -45,3 +45,16 @@ def test_referenced_pages_follow_what_a_process_touched():
         os.waitpid(pid, 0)
     assert quiet < 1024  # KB: a process blocked in read touches next to nothing
     assert busy["[anon]"] + busy.get("[heap]", 0) >= size / 1024 * 0.95
+
+
+def test_a_process_that_fails_ends_the_lockstep(monkeypatch):
+    real = process_floor._child
+
+    def child(i, *args):
+        if i == 2:
+            raise MemoryError  # its neighbours wait for its byte: without the stop they would hang
+        real(i, *args)
+
+    monkeypatch.setattr(process_floor, "_child", child)
+    with pytest.raises(RuntimeError, match="process 2 of 5 failed"):
+        process_floor.measure(n=5, hops=1, ticks=50, work_kb=0)
