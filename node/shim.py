@@ -91,6 +91,7 @@ class RadioShim:
         self._act: Action | None = None
         self._until = 0
         self._out: list[AirRecord] = []
+        self._join_rec: AirRecord | None = None  # the silence a joining node promises (never extended)
         self.pace: Callable[[int], None] | None = None  # realtime: hold each tick until its wall time
         self.pace_pending = False  # step() returned to let the transport publish before pacing
         self.asynchronous = getattr(protocol, "asynchronous", False)  # CSMA: frames span ticks
@@ -266,7 +267,10 @@ class RadioShim:
             self.offer(r)
         if since < tick:
             x, y = self.pos
-            self._out.append(AirRecord(self.node, since, tick, OFF, None, x, y, self.power))
+            # kept as it is: its end is the join tick, which a re-execution of the log reads from
+            # it (analysis.reexec.processes_of); extended by a first listening slot, it said a tick late
+            self._join_rec = AirRecord(self.node, since, tick, OFF, None, x, y, self.power)
+            self._out.append(self._join_rec)
 
     def finished(self, j: int) -> bool:
         if self.fixes is not None and j in self.fixes.done:
@@ -290,7 +294,7 @@ class RadioShim:
             self._record_moving(kind, frame, until)
             return
         out = self._out
-        if kind != TX and out and out[-1].horizon == self.tick:
+        if kind != TX and out and out[-1].horizon == self.tick and out[-1] is not self._join_rec:
             # Not yet published and nothing to transmit: the previous record's promise simply
             # extends (after a TX, the next slot's LISTEN rides on the TX record).
             out[-1] = out[-1]._replace(horizon=until)

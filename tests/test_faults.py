@@ -360,3 +360,20 @@ def test_the_fault_studys_table_says_never_for_a_run_that_never_recovered():
     rows = [{**{k: "1" for k in FIELDS}, "case": "c", "strategy": "dbta", "rounds_to_recover_max": v} for v in ("2", "")]
     assert "| c | dbta | never |" in markdown(rows)
     assert "| c | dbta | 2 |" in markdown(rows[:1])
+
+
+@pytest.mark.parametrize("protocol", ["chaos", "netflood"])
+def test_a_joining_robot_promises_silence_up_to_its_join_tick_exactly(protocol):
+    # mrta node --rejoin: join_at(start, 0). Its silence [0, start) was once extended by the
+    # first listening slot before it was published, so re-execution (which reads the join tick
+    # from that record) joined a tick late and every non-realtime restart failed replay --verify
+    sc = parse(Path("scenarios/line.toml").read_text(), "line.toml").with_overrides(protocol=protocol)
+    from node.robot import Robot
+    from node.wire import OFF, decode_air
+
+    r = Robot(sc, 3)
+    start = sc.chaos.round_start_tick(4)
+    r.shim.join_at(start, 0)
+    air = [decode_air(d) for topic, d in r.advance() if topic == "air"]
+    assert (air[0].tick, air[0].horizon, air[0].action) == (0, start, OFF)
+    assert air[1:] and air[1].tick == start  # what it does from the join on, in a record of its own
