@@ -38,7 +38,7 @@ from .reexec import Divergence, reexecute
 
 # summary fields that describe the execution rather than the run's outcome
 NOT_REPLAYABLE = {"wall_s", "timing", "run_id", "exit_codes", "recorder_exit_code", "transport", "dead", "realtime",
-                  "baseline", "makespan_penalty_s", "restarted", "external_faults", "bus_rejects",
+                  "baseline", "makespan_penalty_s", "restarted", "killed_at_round", "external_faults", "bus_rejects",
                   "bound"}
 
 

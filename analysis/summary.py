@@ -317,7 +317,8 @@ def alloc_rows(summary: dict) -> list[list[str]]:
                               f"{max((len(r['components']) for r in summary['per_round']), default=0)})"]]
           if summary.get("mobility") == "follow" else []),
         *([["faults: failed rounds before recovery", ", ".join(
-            f"{f['kind']} r{f['round']}: {f['rounds_to_recover'] if f['rounds_to_recover'] is not None else 'never'}"
+            f"{f['kind']} r{f['round']}: " + ("not applied" if f.get("applied") is False else
+                                               f"{f['rounds_to_recover'] if f['rounds_to_recover'] is not None else 'never'}")
             for f in summary.get("faults", []) + summary.get("external_faults", []))]]
           if summary.get("faults") or summary.get("external_faults") else []),
         ["radio-on s (all robots)", f"{summary['radio_on_s']:.2f}" + (

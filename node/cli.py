@@ -112,7 +112,7 @@ def _parse_kill(items: list[str], n: int, opt: str = "--kill", rounds: int | Non
             if int(k) in out:
                 _fail(f"{opt}: robot {int(k)} given twice ({it!r}); one {opt} per robot")
             out[int(k)] = -1 if r == "start" else int(r)
-            if out[int(k)] < -1:
+            if r != "start" and out[int(k)] < 0:  # (-1 is what "start" stands for inside)
                 raise ValueError
         except ValueError:
             _fail(f"{opt}: expected ROBOT@ROUND or ROBOT@start (e.g. 3@1), got {it!r}")
@@ -261,7 +261,11 @@ def run(
         Console(stderr=True).print(f"error: the recorder ended with exit code {summary['recorder_exit_code']}: "
                                    f"the log may be incomplete (see {out / 'logs' / 'recorder.log'})")
         raise typer.Exit(1)
-    if summary["dead"] and not kill:
+    # a robot dead that no --kill asked for (or one that --restart brought back and that died again)
+    asked = {k for k in kills if str(k) not in summary.get("restarted", {})}
+    if unasked := sorted(set(summary["dead"]) - asked):
+        Console(stderr=True).print(f"[red]error[/]: robot(s) {unasked} died without being asked to "
+                                   f"(see {out / 'logs'})")
         raise typer.Exit(1)
 
 

@@ -218,11 +218,22 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
         summary = _launch_inproc(scenario, opts, out, run_id)
     else:
         summary = _launch_zenoh(scenario, opts, out, run_id)
+    landed = summary.get("killed_at_round")  # zenoh: the round at whose start each kill landed
     for k, r in sorted(opts.kill.items()):  # the external faults, as the scripted ones are reported
-        tick = scenario.chaos.round_start_tick(max(r, 0))
-        summary.setdefault("external_faults", []).append(
-            {"fault": f"SIGKILL robot {k} " + ("before the start" if r < 0 else f"at round {r}"), "kind": "sigkill",
-             "robot": k, "groups": None, **summary_mod.recovery(scenario, summary["per_round"], tick)})
+        if landed is not None:
+            at = landed.get(str(k))
+        else:  # inproc: dead from R's first tick, the first round that ran from R on is where it shows
+            at = next((x["round"] for x in summary["per_round"] if x["round"] >= r), r) \
+                if k in summary["dead"] else None
+        fault = {"fault": f"SIGKILL robot {k} " + ("before the start" if r < 0 else f"at round {r}"), "kind": "sigkill",
+                 "robot": k, "groups": None}
+        if at is None:  # its process ended first: no round from r on started (the last one ran before)
+            fault.update(applied=False, round=r, recovered_round=None, rounds_to_recover=None,
+                         note=f"not applied: no round from {r} on started while robot {k} ran")
+        else:
+            fault.update(applied=True, **summary_mod.recovery(scenario, summary["per_round"],
+                                                              scenario.chaos.round_start_tick(max(at, 0))))
+        summary.setdefault("external_faults", []).append(fault)
     if opts.baseline and scenario.chaos.app == "alloc" and (scenario.faults or opts.kill):
         summary.update(_baseline(scenario, summary))
     if opts.record:  # (written before the bound is sought: a failure there loses nothing of the run)
@@ -379,6 +390,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     forks: ForkServer | None = None
     robot_cpu_s: float | None = None
     restarted: dict[int, int] = {}  # robot -> exit code of its killed process
+    killed_at: dict[int, int] = {}  # robot -> the round at whose start it was SIGKILLed (-1: before the start)
     recorder: subprocess.Popen | None = None
     files = []
     with open_session(conf) as session:
@@ -440,6 +452,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     if opts.kill.get(k) == -1:  # dies before the start barrier
                         procs[k].send_signal(signal.SIGKILL)
                         prog.dead.add(k)
+                        killed_at[k] = -1
 
             start_more()
             deadline = time.monotonic() + opts.start_timeout_s + opts.finish_timeout_s
@@ -456,13 +469,19 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     ev = _take_event(*payload, scenario.n, rejects)
                     if ev is not None:
                         _note_event(ev, prog, round_walls, now)
-                        victim = ev.get("node")
-                        if ev.get("kind") == "round_start":
+                        if ev.get("kind") == "round_start" and type(ev.get("round")) is int:
                             prog.phase = "running"
-                            if victim in procs and opts.kill.get(victim) == ev.get("round") \
-                                    and procs[victim].poll() is None and victim not in restarted:
-                                procs[victim].send_signal(signal.SIGKILL)
-                                prog.dead.add(victim)
+                            # K@R: robot K dies as it starts round R or, if it does not start R
+                            # (a round not run, as between watch rounds, or one it is scripted
+                            # dead in), the first round after R that it starts (inproc's robot
+                            # dies at R's first tick, and so takes no part in those either)
+                            who = ev.get("node")
+                            asked = opts.kill.get(who)
+                            if asked is not None and 0 <= asked <= ev["round"] and who in procs \
+                                    and who not in killed_at and procs[who].poll() is None:
+                                procs[who].send_signal(signal.SIGKILL)
+                                prog.dead.add(who)
+                                killed_at[who] = ev["round"]
                             for k, r in opts.restart.items():
                                 if k not in restarted and type(ev.get("round")) is int and ev["round"] >= r \
                                         and k in prog.dead:
@@ -526,6 +545,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                           extra={"exit_codes": {str(k): c for k, c in codes.items()},
                                  "bus_rejects": rejects.counts,
                                  "restarted": {str(k): {"killed_exit_code": c} for k, c in sorted(restarted.items())},
+                                 "killed_at_round": {str(k): r for k, r in sorted(killed_at.items())},
                                  "recorder_exit_code": recorder.returncode if recorder else None})
     s["timing"] = _timing(round_walls, t0, s)
     # user + system CPU of the robot processes, start-up included (known when they were forked

@@ -69,9 +69,33 @@ def test_a_kill_that_would_never_happen_is_refused():
 
     from node.cli import app
 
-    for arg, says in [("3@5", "expected a round of the run (0..1)"), ("99@1", "expected a robot id in 0..7")]:
+    for arg, says in [("3@5", "expected a round of the run (0..1)"), ("99@1", "expected a robot id in 0..7"),
+                      ("2@-1", "expected ROBOT@ROUND or ROBOT@start")]:
         res = CliRunner().invoke(app, ["run", "scenarios/line.toml", "--transport", "inproc", "--kill", arg])
         assert res.exit_code == 2 and says in res.output, res.output
+
+
+def test_a_robot_that_dies_unasked_fails_the_run_beside_a_kill(tmp_path, monkeypatch):
+    # --kill 1@1 asked for robot 1's death, not for robot 5's: exit 1 all the same (it was 0)
+    from typer.testing import CliRunner
+
+    from node import launcher
+    from node.cli import app
+
+    real = launcher.launch
+
+    def launch(sc, opts):
+        s = real(sc, opts)
+        assert s["dead"] == [1]
+        s["dead"] = [1, 5]  # (as if robot 5's process had died on its own)
+        return s
+
+    monkeypatch.setattr(launcher, "launch", launch)
+    args = ["run", "scenarios/line.toml", "--transport", "inproc", "--quiet", "--bound", "0", "--kill", "1@1"]
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "a")])
+    assert res.exit_code == 1 and "robot(s) [5] died without being asked to" in res.output, res.output
+    monkeypatch.setattr(launcher, "launch", real)
+    assert CliRunner().invoke(app, args + ["--out", str(tmp_path / "b")]).exit_code == 0
 
 
 def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):

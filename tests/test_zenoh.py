@@ -550,3 +550,45 @@ def test_sessions_use_small_batches_and_still_carry_big_messages_and_held_sample
         assert [x.payload.to_bytes() for x in kept] == sent
         for d in (token, seen, sub, pub):
             d.undeclare()
+
+
+LINE5 = """[scenario]
+name = "line5"
+seed = 3
+[robots]
+count = 5
+layout = "line"
+spacing_m = 20.0
+[radio]
+model = "udg"
+range_m = 25.0
+interference_range_m = 45.0
+[chaos]
+slot_us = 4500
+[tasks]
+count = 12
+pattern = "static"
+area_m = [300.0, 300.0]
+[allocation]
+strategy = "dbta"
+layout = "20x13"
+max_rounds = 40
+"""
+
+
+def test_a_kill_at_a_round_that_is_not_run_lands_at_the_next_one_as_in_process(tmp_path):
+    # allocation is over by round 10; then only the watch rounds 10, 20, 30 run. --kill 2@15 was
+    # once never applied over Zenoh (no robot starts round 15), and its summary still reported a
+    # recovery from it; in process robot 2 died at round 15's first tick
+    path = tmp_path / "line5.toml"
+    path.write_text(LINE5)
+    sc = load(path)
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", kill={2: 15}))
+    i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc", kill={2: 15}))
+    assert 15 not in [r["round"] for r in z["per_round"]]
+    assert z["dead"] == i["dead"] == [2]
+    assert z["killed_at_round"] == {"2": 20}
+    for s in (z, i):
+        (f,) = s["external_faults"]
+        assert f["applied"] and f["round"] == 20
+    assert _comparable(z) == _comparable(i) and z["tasks_lost"] == i["tasks_lost"] > 0
