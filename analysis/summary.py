@@ -81,9 +81,14 @@ def recovery(scenario: Scenario, rows: list[dict], tick: int) -> dict:
     and the virtual seconds."""
     cfg = scenario.chaos
     r0 = cfg.round_of(tick)
-    rec = next((x["round"] for x in rows if x["round"] >= r0 and x["nodes_complete"]
-                and x["nodes_complete"] == len(x["completion_slots"])), None)
-    failed = sum(1 for x in rows if r0 <= x["round"] < rec) if rec is not None else None
+
+    def whole(x: dict) -> bool:
+        return bool(x["nodes_complete"]) and x["nodes_complete"] == len(x["completion_slots"])
+
+    # a round that started before a fault in its midst (at_s, from_s) is no recovery from it,
+    # though it may have completed before the fault struck: recovered_after_s would be negative
+    rec = next((x["round"] for x in rows if cfg.round_start_tick(x["round"]) >= tick and whole(x)), None)
+    failed = sum(1 for x in rows if r0 <= x["round"] < rec and not whole(x)) if rec is not None else None
     return {"tick": tick, "round": r0, "recovered_round": rec, "rounds_to_recover": failed,
             "recovered_after_s": (round((cfg.round_start_tick(rec) - tick) * cfg.slot_us / 1e6, 6)
                                   if rec is not None else None)}

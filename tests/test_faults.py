@@ -377,3 +377,18 @@ def test_a_joining_robot_promises_silence_up_to_its_join_tick_exactly(protocol):
     air = [decode_air(d) for topic, d in r.advance() if topic == "air"]
     assert (air[0].tick, air[0].horizon, air[0].action) == (0, start, OFF)
     assert air[1:] and air[1].tick == start  # what it does from the join on, in a record of its own
+
+
+def test_a_round_that_completed_before_a_fault_in_its_midst_is_no_recovery_from_it(tmp_path):
+    # robot 2 dies at 3 s, after round 1 (from 2 s) had completed: that round once counted as
+    # the recovery, 1 s before the fault (recovered_after_s -1.0), though rounds 2 and 3 failed
+    p = tmp_path / "m1.toml"
+    p.write_text('[scenario]\nseed = 1\n[robots]\ncount = 3\nlayout = "line"\nspacing_m = 20.0\n'
+                 '[radio]\nrange_m = 25.0\ninterference_range_m = 45.0\n[chaos]\napp = "max"\nrounds = 4\n'
+                 '[[faults]]\nkind = "kill"\nrobot = 2\nat_s = 3.0\n')
+    s = launch(load(p), RunOptions(out=tmp_path / "run", transport="inproc"))
+    (f,) = s["faults"]
+    rows = {r["round"]: r for r in s["per_round"]}
+    assert f["round"] == 1 and rows[1]["nodes_complete"] == 3  # (completed, before the fault)
+    assert rows[2]["nodes_complete"] == rows[3]["nodes_complete"] == 0
+    assert f["recovered_round"] is None and f["recovered_after_s"] is None
