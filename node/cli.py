@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn, Optional
 
@@ -158,7 +159,7 @@ def run(
 
     from analysis.summary import TABLE_HEADER, table_rows
 
-    from .launcher import TRANSPORTS, RunOptions, launch
+    from .launcher import TRANSPORTS, RunOptions, check_options, launch
 
     if transport not in TRANSPORTS:
         _fail(f"--transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}")
@@ -174,6 +175,13 @@ def run(
     restarts = _parse_kill(restart, sc.n, "--restart", sc.chaos.rounds)
     if any(r < 0 for r in restarts.values()):
         _fail("--restart: expected ROBOT@ROUND (e.g. 3@5)")
+    bound = bound_s if bound_s >= 0 else (2.0 if sc.chaos.app == "alloc" and len(sc.task_list()) <= 40 else 0.0)
+    options = RunOptions(transport=transport, kill=kills, restart=restarts, realtime=realtime, secure=secure,
+                         bound_s=bound)
+    try:  # (before --force removes the run in --out: a run refused replaces nothing)
+        check_options(sc, options)
+    except ValueError as e:
+        _fail(str(e))
     fresh = out is None
     out = _run_folder(out, sc.name, force)
     console = Console(stderr=True)
@@ -210,10 +218,7 @@ def run(
                 _fail(f"--foxglove {foxglove}: cannot serve there ({str(e).splitlines()[0][:120]}); pick another port")
             console.print(f"live view: ws://127.0.0.1:{live.port} (Foxglove: Open connection)")
         try:
-            summary = launch(sc, RunOptions(out=out, transport=transport, live=live, kill=kills,
-                                            restart=restarts, realtime=realtime, on_progress=show,
-                                            secure=secure, bound_s=bound_s if bound_s >= 0 else
-                                            (2.0 if sc.chaos.app == "alloc" and len(sc.task_list()) <= 40 else 0.0)))
+            summary = launch(sc, replace(options, out=out, live=live, on_progress=show))
         except (ValueError, BusError) as e:
             _fail(str(e))
         finally:

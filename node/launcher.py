@@ -194,7 +194,9 @@ def _note_event(ev: dict, prog: Progress, round_walls: dict[int, list[float]], n
             w[1] = max(w[1], now)
 
 
-def launch(scenario: Scenario, opts: RunOptions) -> dict:
+def check_options(scenario: Scenario, opts: RunOptions) -> None:
+    """What :func:`launch` refuses before it runs anything (ValueError): for callers that must
+    know before they touch the output folder."""
     if opts.transport not in TRANSPORTS:
         raise ValueError(f"unknown transport {opts.transport!r}; expected one of {', '.join(TRANSPORTS)}")
     if not opts.record and opts.transport != "inproc":
@@ -208,6 +210,10 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
     for k, r in opts.restart.items():
         if k not in opts.kill or not opts.kill[k] < r:
             raise ValueError(f"restart of robot {k} at round {r}: it must be killed (kill) in an earlier round")
+
+
+def launch(scenario: Scenario, opts: RunOptions) -> dict:
+    check_options(scenario, opts)
     out = Path(opts.out)
     if opts.record:
         out.mkdir(parents=True, exist_ok=True)

@@ -246,6 +246,11 @@ class Scenario:
             if pattern not in PATTERNS:
                 raise ScenarioError("--pattern", "tasks.pattern", f"one of {', '.join(PATTERNS)}", pattern)
             s = replace(s, tasks=replace(s.tasks, pattern=pattern))
+        if tasks is not None and s.tasks.pattern == self.tasks.pattern == "explicit" and tasks != self.tasks.count:
+            # (it was dropped without a word: the file's own list ran; the same count is what
+            # the launcher hands its robot processes, and is taken)
+            raise ScenarioError(f"--tasks {tasks} (with {s.source})", "tasks.count",
+                                f"{self.tasks.count}, the tasks that pattern = 'explicit' lists (or no --tasks)", tasks)
         s = _apply_allocation(s)
         if seed is not None:
             s = replace(s, seed=_option("--seed", "scenario", "seed", seed))

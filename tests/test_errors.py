@@ -121,6 +121,12 @@ def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
     before = (runs[0] / "summary.json").stat().st_mtime_ns
     res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet", "--out", str(runs[0]), "--force"])
     assert res.exit_code == 0 and (runs[0] / "summary.json").stat().st_mtime_ns != before
+    # a run refused (a restart needs the zenoh transport) replaces nothing, --force or not
+    kept = (runs[0] / "summary.json").read_bytes()
+    res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--quiet", "--out", str(runs[0]), "--force",
+                                   "--kill", "1@0", "--restart", "1@1"])
+    assert res.exit_code == 2 and "needs the zenoh transport" in res.output, res.output
+    assert (runs[0] / "summary.json").read_bytes() == kept and (runs[0] / "run.mcap").exists()
     # an --out that is a file: one line, not a traceback
     (tmp_path / "a-file").write_text("x")
     res = CliRunner().invoke(app, ["run", scenario, "--transport", "inproc", "--out", str(tmp_path / "a-file")])

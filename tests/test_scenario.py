@@ -159,6 +159,19 @@ def test_an_override_that_breaks_a_limit_is_said_of_the_option():
         assert str(ei.value).startswith(starts), str(ei.value)
 
 
+def test_tasks_given_beside_an_explicit_list_must_be_its_length(tmp_path):
+    # --tasks 3 on a file listing 2 tasks once ran the 2 and said nothing
+    p = tmp_path / "explicit.toml"
+    p.write_text('[robots]\ncount = 2\nlayout = "line"\nspacing_m = 10.0\n[chaos]\nslot_us = 4500\n'
+                 '[tasks]\npattern = "explicit"\npositions_m = [[50.0, 0.0], [0.0, 50.0]]\n'
+                 '[allocation]\nstrategy = "dbta"\n')
+    sc = scenario_mod.load(p)
+    with pytest.raises(ScenarioError) as ei:
+        sc.with_overrides(tasks=3)
+    assert str(ei.value).startswith(f"--tasks 3 (with {p}): tasks.count: expected 2"), str(ei.value)
+    assert len(sc.with_overrides(tasks=2).task_list()) == 2  # (what the launcher hands its robots)
+
+
 def test_a_scenario_error_crosses_processes_whole():
     import pickle
 
