@@ -676,6 +676,7 @@ class AataApp(_Allocating):
         self._my_bids: dict[int, int] = {}
         self._watch = False
         self.page_view: dict[int, int] = {}  # task -> the view its page completed in
+        self._looked_us: int | None = None  # when this robot last looked for tasks to start an epoch on
 
     def pending(self) -> bool:
         return bool(self.epoch)
@@ -687,9 +688,16 @@ class AataApp(_Allocating):
         self._watch = False
         if not self.epoch:
             ts = self.available(now_us)
-            if ts and now_us >= self.last_arrival_us and self.watch_enabled() and not self.watch_round(r):
+            # tasks that arrived since this robot last looked: every robot sees them arrive at the
+            # same time (a robot that joined late looks first at its first round)
+            since = self._looked_us if self._looked_us is not None else now_us - 1
+            self._looked_us = now_us
+            fresh = any(t.arrival_us > since for t in ts)
+            if ts and not fresh and now_us >= self.last_arrival_us and self.watch_enabled() and not self.watch_round(r):
                 # after the last arrival only tasks re-pooled by this robot can show up: start
                 # their epoch on a watch round, when everyone else who re-pooled them is on too
+                # (the last arrivals themselves go now: waiting for a watch round for them made
+                # the watch rounds change the metrics)
                 ts = []
             if not ts:
                 self._watch = self.watching(r, now_us)

@@ -407,3 +407,19 @@ def test_extensions_over_netflood_are_refused(strategy):
     # by the scenario, so that a run or a sweep's cell is refused before anything starts
     with pytest.raises(ValueError, match=f"--strategy {strategy} .*{strategy.upper()} over netflood is not built"):
         load("scenarios/line.toml").with_overrides(protocol="netflood", strategy=strategy, tasks=4)
+
+
+@pytest.mark.parametrize("strategy", ["dbta", "ibta", "aata"])
+@pytest.mark.parametrize("pattern", ["continuous", "spiking"])
+def test_watch_rounds_change_none_of_the_metrics(strategy, pattern):
+    # AATA once put off the last arrivals' epoch to the next watch round (it took them for tasks
+    # re-pooled by this robot alone): convergence 50.2 s instead of 40.2 s on the paper's
+    # continuous scenario with 40 tasks
+    from node.launcher import RunOptions, launch
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(robots=9, tasks=24, seed=2, strategy=strategy)
+    quiet = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
+    w, q = (launch(x, RunOptions(transport="inproc", record=False)) for x in (sc, quiet))
+    assert w["watch_rounds"] > 0 and q["watch_rounds"] == 0
+    keys = ("convergence_s", "makespan_s", "radio_on_s", "energy_mj", "conflicts", "tasks_completed", "queues")
+    assert {k: w[k] for k in keys} == {k: q[k] for k in keys}
