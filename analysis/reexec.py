@@ -369,6 +369,16 @@ class _Run:
             return self._feed(j, need) or fed
         return fed
 
+    def _died_waiting(self, need: int, waiting: list[int]) -> bool:
+        """Did the process die right here, waiting for what nobody sent? It stops within its
+        last record (a tick it had decided to listen in), and the log holds nothing of those it
+        waits for from ``need`` on: they died too, before it was told (the initiator and a
+        neighbour killed in the same round)."""
+        proc = self.proc
+        if proc.finished or not proc.records or need < proc.records[-1].tick:
+            return False
+        return all(not s.records or s.records[-1].horizon <= need for j in waiting for s in self.sources[j])
+
     def _last(self, j: int) -> tuple[float, float, float]:
         s = self.sources[j][self.src[j]]
         r = s.records[-1] if s.records else None
@@ -400,6 +410,8 @@ class _Run:
             need = shim.tick
             waiting = sorted(shim.waiting_for() | set(shim.gaps))
             if not any(self._feed(j, need) for j in waiting):
+                if self._died_waiting(need, waiting):
+                    break
                 stalled = (need, waiting)
                 break
         self._compare(stalled)

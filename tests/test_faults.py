@@ -392,3 +392,13 @@ def test_a_round_that_completed_before_a_fault_in_its_midst_is_no_recovery_from_
     assert f["round"] == 1 and rows[1]["nodes_complete"] == 3  # (completed, before the fault)
     assert rows[2]["nodes_complete"] == rows[3]["nodes_complete"] == 0
     assert f["recovered_round"] is None and f["recovered_after_s"] is None
+
+
+def test_the_initiator_and_a_neighbour_killed_in_one_round_replay_as_they_ran(tmp_path):
+    # robot 0 sends its round-1 frame, decides to listen, and dies waiting for robot 1, which
+    # died at the same tick: re-execution once asked the log for robot 1's next record
+    s = launch(load("scenarios/line.toml"), RunOptions(out=tmp_path, transport="inproc", kill={0: 1, 1: 1}))
+    assert s["dead"] == [0, 1]
+    v = replay.verify(tmp_path / "run.mcap")
+    assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
+    assert v.reexecuted["frames"] > 0
