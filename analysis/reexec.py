@@ -39,7 +39,7 @@ from node.scenario import Scenario
 from node.wire import HORIZON_END, OFF, TX, AirRecord, decode_air, decode_event, decode_result, decode_rx
 
 # events a robot's transport makes (not its protocol): inputs to the re-execution, not outputs
-TRANSPORT_EVENTS = frozenset({"neighbour_lost", "neighbour_back", "malformed", "sigkill"})
+TRANSPORT_EVENTS = frozenset({"neighbour_lost", "neighbour_back", "malformed", "sigkill", "rejoined"})
 # result fields that count what the transport did (messages handed, duplicates, subscriptions),
 # not what the robot decided
 _FOREIGN = ("a record of ticks [{}, {}) that does not follow on from the robot's others: not published by it "
@@ -166,7 +166,12 @@ def processes_of(messages, sc: Scenario) -> tuple[dict[int, list[Process]], dict
         ps, starts = [cur], [0]
         expected = 0
         recs = air[k]
+        # (a process killed before the start published nothing: its successor's silence from
+        # tick 0 is then its first record, told apart by the event it published as it joined)
+        joins = {ev.get("tick") for _i, ev in events[k] if ev.get("kind") == "rejoined"}
         for x, (i, rec) in enumerate(recs):
+            if x == 0 and rec.tick == 0 and rec.action == OFF and rec.horizon in joins:
+                cur.join = rec.horizon
             if rec.tick == expected:
                 cur.records.append(rec)
                 expected = rec.horizon

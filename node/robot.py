@@ -276,6 +276,10 @@ class Robot:
                              "neighbour": j, **({} if fresh else {"fresh": False})})
         return tick
 
+    def note(self, event: dict) -> None:
+        """An event of the transport's (a rejoin, say), published with the robot's next ones."""
+        self._events.append(event)
+
     def peer_gone(self, j: int) -> None:
         """Neighbour ``j``'s liveliness ended. If it had not finished, it crashed."""
         if j not in self.shim.live:

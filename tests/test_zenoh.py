@@ -179,18 +179,20 @@ def test_a_robot_dead_before_the_start_barrier_does_not_hold_the_others(tmp_path
     assert z["per_round"] == i["per_round"]
 
 
-@pytest.mark.parametrize("unseen,secure", [("", False), ("4", False), ("", True)])
-def test_a_killed_robot_process_started_again_rejoins(tmp_path, scenario_file, monkeypatch, unseen, secure):
+@pytest.mark.parametrize("unseen,secure,killed", [("", False, 2), ("4", False, 2), ("", True, 2), ("", False, -1)])
+def test_a_killed_robot_process_started_again_rejoins(tmp_path, scenario_file, monkeypatch, unseen, secure, killed):
     # unseen "4": the rejoining process takes neighbour 4 as not alive (as the liveliness
     # history once did on a loaded machine); 4's grant, arriving anyway, must take it back all
-    # the same. secure: through the access control of --secure (which once kept the grants out)
+    # the same. secure: through the access control of --secure (which once kept the grants out).
+    # killed -1: before the start (its first process published nothing: replay once re-executed
+    # the new one from tick 0)
     monkeypatch.setenv("MRTA_TEST_REJOIN_UNSEEN", unseen)
     # robots paced to the wall clock (as robocars are), so that the fleet is still running when
     # the new process is up: `mrta node --rejoin`, started by the launcher at round 3. Its
     # start-up took about 1 s here; the fleet runs 18 s more, a margin for a loaded machine.
     path = scenario_file("line.toml", rounds=40, period_ms=500, max_slots=100)
     sc = load(path)
-    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", kill={3: 2}, restart={3: 3}, realtime=True,
+    z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", kill={3: killed}, restart={3: 3}, realtime=True,
                               secure=secure))
     rejoined_log = (tmp_path / "z" / "logs" / "robot-3-rejoined.log").read_text(errors="replace")
     assert z["restarted"] == {"3": {"killed_exit_code": -9}}, rejoined_log

@@ -495,6 +495,8 @@ def _rejoin(session, robot: Robot, prefix: str, inbox: "_Inbox", handle, timeout
     # silent from tick 0: each neighbour keeps only what follows the tick it took this robot back
     # from (a neighbour whose grant comes late, after the join, needs that part too)
     robot.shim.join_at(start, 0)
+    # (said for replay: a process killed before the start has no records that this one follows)
+    robot.note({"node": node, "tick": start, "kind": "rejoined", "round": cfg.round_of(start)})
     # the others are not waited for from the join on (so their neighbour_lost events say: a
     # grant that comes later takes such a neighbour back, with a neighbour_back event)
     for j in robot.neighbours:
