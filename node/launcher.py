@@ -224,13 +224,9 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
         summary = _launch_inproc(scenario, opts, out, run_id)
     else:
         summary = _launch_zenoh(scenario, opts, out, run_id)
-    landed = summary.get("killed_at_round")  # zenoh: the round at whose start each kill landed
+    landed = summary["killed_at_round"]  # the round at whose start each kill landed
     for k, r in sorted(opts.kill.items()):  # the external faults, as the scripted ones are reported
-        if landed is not None:
-            at = landed.get(str(k))
-        else:  # inproc: dead from R's first tick, the first round that ran from R on is where it shows
-            at = next((x["round"] for x in summary["per_round"] if x["round"] >= r), r) \
-                if k in summary["dead"] else None
+        at = landed.get(str(k))
         fault = {"fault": f"SIGKILL robot {k} " + ("before the start" if r < 0 else f"at round {r}"), "kind": "sigkill",
                  "robot": k, "groups": None}
         if at is None:  # its process ended first: no round from r on started (the last one ran before)
@@ -291,7 +287,8 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     results: dict[int, dict] = {}
     rec = McapRecorder(str(out / "run.mcap"), scenario, {"run_id": run_id, "transport": "inproc"}) \
         if opts.record else None
-    crash = {k: scenario.chaos.round_start_tick(max(r, 0)) for k, r in opts.kill.items()}
+    crash = {k: 0 for k, r in opts.kill.items() if r < 0}  # K@start (K@R: as the Zenoh launcher does it)
+    killed_at = {k: -1 for k in crash}
     try:
         def sink(topic: str, node: int, data: bytes) -> None:
             if rec is not None:
@@ -309,7 +306,8 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
                 last[0] = now
                 opts.on_progress(prog)
 
-        inproc.run(scenario, sink, crash=crash, on_progress=tick_progress)
+        inproc.run(scenario, sink, crash=crash, on_progress=tick_progress,
+                   kill={k: r for k, r in opts.kill.items() if r >= 0}, killed=killed_at)
     finally:
         if rec is not None:
             rec.finish()
@@ -318,7 +316,8 @@ def _launch_inproc(scenario: Scenario, opts: RunOptions, out: Path, run_id: str)
     prog.dead, prog.phase = set(dead), "done"
     if opts.on_progress:
         opts.on_progress(prog)
-    s = summary_mod.build(scenario, results, transport="inproc", wall_s=wall, run_id=run_id, dead=dead)
+    s = summary_mod.build(scenario, results, transport="inproc", wall_s=wall, run_id=run_id, dead=dead,
+                          extra={"killed_at_round": {str(k): r for k, r in sorted(killed_at.items())}})
     s["timing"] = _timing(round_walls, t0, s)
     return s
 

@@ -402,3 +402,17 @@ def test_the_initiator_and_a_neighbour_killed_in_one_round_replay_as_they_ran(tm
     v = replay.verify(tmp_path / "run.mcap")
     assert v.ok, (v.mismatches[:3], v.metric_diffs[:3], [str(d) for d in v.divergences[:3]])
     assert v.reexecuted["frames"] > 0
+
+
+def test_a_kill_after_the_last_round_that_runs_is_not_applied(tmp_path):
+    # the line's 2 rounds are 0 and 1: --kill 3@1 lands, and a kill at a round no robot starts
+    # (what --kill K@R becomes when R falls between watch rounds at the end) lands nowhere
+    sc = load("scenarios/line.toml")
+    s = launch(sc, RunOptions(out=tmp_path / "a", transport="inproc", kill={3: 1}))
+    (f,) = s["external_faults"]
+    assert s["dead"] == [3] and s["killed_at_round"] == {"3": 1} and f["applied"] and f["round"] == 1
+    from node.transport import inproc as inproc_mod
+
+    killed: dict[int, int] = {}
+    robots = inproc_mod.run(sc, kill={3: 5}, killed=killed)  # (no round 5 in this run)
+    assert killed == {} and all(r.done for r in robots)

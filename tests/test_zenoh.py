@@ -581,7 +581,8 @@ max_rounds = 40
 def test_a_kill_at_a_round_that_is_not_run_lands_at_the_next_one_as_in_process(tmp_path):
     # allocation is over by round 10; then only the watch rounds 10, 20, 30 run. --kill 2@15 was
     # once never applied over Zenoh (no robot starts round 15), and its summary still reported a
-    # recovery from it; in process robot 2 died at round 15's first tick
+    # recovery from it; in process robot 2 died at round 15's first tick. Now both kill it as
+    # it starts round 20
     path = tmp_path / "line5.toml"
     path.write_text(LINE5)
     sc = load(path)
@@ -589,7 +590,7 @@ def test_a_kill_at_a_round_that_is_not_run_lands_at_the_next_one_as_in_process(t
     i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc", kill={2: 15}))
     assert 15 not in [r["round"] for r in z["per_round"]]
     assert z["dead"] == i["dead"] == [2]
-    assert z["killed_at_round"] == {"2": 20}
+    assert z["killed_at_round"] == i["killed_at_round"] == {"2": 20}
     for s in (z, i):
         (f,) = s["external_faults"]
         assert f["applied"] and f["round"] == 20

@@ -9,6 +9,7 @@ stepping cannot change any reception.
 
 from __future__ import annotations
 
+import json
 from typing import Callable
 
 from ..robot import Robot
@@ -22,8 +23,12 @@ class Deadlock(RuntimeError):
 
 
 def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | None = None,
-        on_progress: Callable[[int], None] | None = None, bid_override=None) -> list[Robot]:
-    """Run all robots to the end. ``crash`` maps robot -> tick at which it dies (fault injection)."""
+        on_progress: Callable[[int], None] | None = None, bid_override=None,
+        kill: dict[int, int] | None = None, killed: dict[int, int] | None = None) -> list[Robot]:
+    """Run all robots to the end. ``crash`` maps robot -> tick at which it dies (fault injection).
+    ``kill`` maps robot -> round R (``mrta run --kill K@R``, as the Zenoh launcher does it): the
+    robot dies once it has started round R, or the first round after R that it starts (none:
+    it lives); ``killed`` is filled with robot -> the round it died in."""
     positions = scenario.positions()
     neighbours = scenario.interference_neighbours()
     robots = [Robot(scenario, k, positions, neighbours, bid_override) for k in range(scenario.n)]
@@ -35,6 +40,7 @@ def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | No
         for j in r.neighbours if not mobile else ():
             listeners[j].append(r)
     crash = dict(crash or {})
+    kill = dict(kill or {})
     alive = set(range(scenario.n))
     for r in robots if mobile else ():  # the subscriptions of the start, before anyone publishes
         _follow(r, robots, listeners, alive)
@@ -51,6 +57,8 @@ def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | No
                 progressed = True
                 continue
             out = r.advance()
+            if k in kill and k not in crash:
+                _started_round(k, out, kill, crash, r.shim.tick, killed)
             for topic, data in out:
                 if topic == "air":
                     for other in listeners[k]:
@@ -70,6 +78,21 @@ def run(scenario: Scenario, sink: Sink | None = None, crash: dict[int, int] | No
             waiting = {k: robots[k].shim.blocked_on for k in sorted(alive) if not robots[k].done}
             raise Deadlock(f"no robot can advance; waiting on: {waiting}")
     return robots
+
+
+def _started_round(k: int, out, kill: dict[int, int], crash: dict[int, int], tick: int,
+                   killed: dict[int, int] | None) -> None:
+    """Robot ``k`` to be killed at round ``kill[k]``: if these outputs start that round or a
+    later one, it dies before its next step (what it published so far stands, as a process
+    publishes until the SIGKILL lands)."""
+    for topic, data in out:
+        if topic == "event":
+            ev = json.loads(data)
+            if ev.get("kind") == "round_start" and type(ev.get("round")) is int and ev["round"] >= kill[k]:
+                crash[k] = tick
+                if killed is not None:
+                    killed[k] = ev["round"]
+                return
 
 
 def _follow(r: Robot, robots: list[Robot], listeners: list[list[Robot]], alive: set[int]) -> bool:
