@@ -36,8 +36,13 @@ import time
 from .studies import count, run
 
 
+def _neighbours(i: int, n: int, hops: int) -> list[int]:
+    """Process i's neighbours on the line: up to ``hops`` on either side."""
+    return [j for j in range(i - hops, i + hops + 1) if j != i and 0 <= j < n]
+
+
 def _child(i: int, n: int, hops: int, ticks: int, work_kb: int, in_order: bool, rfd: int, wfds: list[int]) -> None:
-    neighbours = [j for j in range(i - hops, i + hops + 1) if j != i and 0 <= j < n]
+    neighbours = _neighbours(i, n, hops)
     deg = len(neighbours)
     outs = [wfds[j] for j in neighbours]
     # a private working set: integer objects (not the small cached ones), about 36 bytes each
@@ -80,8 +85,7 @@ def measure(n: int, hops: int, ticks: int, work_kb: int, in_order: bool = False)
     start = time.monotonic()
     # prime tick 0: each process waits for deg bytes of parity 0, sent here on its neighbours' behalf
     for i in range(n):
-        deg = sum(1 for j in range(i - hops, i + hops + 1) if j != i and 0 <= j < n)
-        os.write(wfds[i], bytes(deg))
+        os.write(wfds[i], bytes(len(_neighbours(i, n, hops))))
     first_failure, left = None, set(pids)
     while left:
         pid, status = os.wait()

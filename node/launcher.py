@@ -478,8 +478,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                             prog.phase = "running"
                             # K@R: robot K dies as it starts round R or, if it does not start R
                             # (a round not run, as between watch rounds, or one it is scripted
-                            # dead in), the first round after R that it starts (inproc's robot
-                            # dies at R's first tick, and so takes no part in those either)
+                            # dead in), the first round after R that it starts (inproc.run's
+                            # kill does the same)
                             who = ev.get("node")
                             asked = opts.kill.get(who)
                             if asked is not None and 0 <= asked <= ev["round"] and who in procs \
@@ -488,8 +488,7 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                                 prog.dead.add(who)
                                 killed_at[who] = ev["round"]
                             for k, r in opts.restart.items():
-                                if k not in restarted and type(ev.get("round")) is int and ev["round"] >= r \
-                                        and k in prog.dead:
+                                if k not in restarted and ev["round"] >= r and k in prog.dead:
                                     restarted[k] = procs[k].wait()
                                     procs[k] = spawn(k, rejoin=True)
                                     prog.dead.discard(k)
