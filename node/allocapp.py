@@ -158,6 +158,7 @@ class _Allocating:
         self.repooled: list[dict] = []  # tasks I put back in the pool, and why
         self.gone: set[int] = set()  # robots whose tasks I re-pooled (until they are back in my view)
         self.watch_rounds = 0  # watch rounds I took part in
+        self.rewatch = 0  # rounds left that I take part in after a watch round that failed
         self._fps = 1  # frames per slot (DBTA_i with more entries than a frame holds: more)
 
     def _latest_assign_us(self, r: int) -> int:
@@ -197,8 +198,24 @@ class _Allocating:
                                                        and self.allocated.get(t) == self.node)})
         self.view = members
 
-    def on_round_end(self, r: int, flags: int, members: int, complete: bool) -> None:
-        watch = getattr(self, "_watch", False)
+    # after a watch round that failed, the rounds a robot also takes part in (see watching)
+    REWATCH_ROUNDS = 1
+
+    def partial_round(self, r: int) -> bool:
+        """A round after a failed watch round (see watching): robots that completed the watch
+        round sleep through it, so who is missing from it, or silence, is no evidence of a
+        death or a cut (Chaos tells the membership; the re-pooling counts do not count it)."""
+        return getattr(self, "_watch", False) and not self.watch_round(r)
+
+    def on_round_end(self, r: int, flags: int, members: int, complete: bool, tainted: bool = False) -> None:
+        partial = self.partial_round(r)
+        watch = getattr(self, "_watch", False) and not partial
+        if complete and not tainted:
+            self.rewatch = 0
+        elif self.watch_round(r):  # (also for a robot still allocating: it may stop now)
+            self.rewatch = self.REWATCH_ROUNDS
+        elif partial and not flags & ~members:  # (robots heard out of my view: one more round)
+            self.rewatch = max(0, self.rewatch - 1)
         self._heard_now = flags
         for j in range(self.scenario.n):
             if flags >> j & 1:
@@ -207,7 +224,8 @@ class _Allocating:
                 self.unheard_watch.pop(j, None)
                 self.out_complete.pop(j, None)
                 continue
-            self.unheard[j] = self.unheard.get(j, 0) + 1
+            if not partial:  # (a complete partial round is agreed evidence all the same)
+                self.unheard[j] = self.unheard.get(j, 0) + 1
             if watch:
                 self.unheard_watch[j] = self.unheard_watch.get(j, 0) + 1
             if members >> j & 1:
@@ -296,8 +314,18 @@ class _Allocating:
 
     def watching(self, r: int, now_us: int) -> bool:
         """Allocation is over for now: take part in every ``watch_every_rounds``-th round (to the
-        end of the run: a moment every robot agrees on), to notice robots that die late."""
-        if not self.watch_round(r):
+        end of the run: a moment every robot agrees on), to notice robots that die late.
+
+        A watch round that did not complete, or heard another view, says the views differ (a
+        robot woke into a view the others left while it slept, or one came back). Everyone who
+        took part in it then holds the union of who was heard, so the robot also takes part in
+        the next round (``REWATCH_ROUNDS``), in which those views are the same and the round
+        can complete; and in one more after each such round that heard robots out of its view
+        (the union had not reached everyone yet). Waiting for the next watch round instead
+        left the views apart for two of them (20 s each), and robots that had taken up
+        allocating again dropped the sleepers anew. Robots that completed the watch round
+        sleep through those rounds: they only let robots in (:meth:`partial_round`)."""
+        if not self.watch_round(r) and not self.rewatch:
             return False
         self.watch_rounds += 1
         return True
@@ -411,9 +439,12 @@ class DbtaApp(_Allocating):
     def _stop_or_go(self, table: Table, complete: bool, empty: bool) -> None:
         """After a round: stop allocating (nothing left to bid on), or take it up again."""
         self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims and not self.announce else 0
-        if self.stopped and complete and table:
+        if self.stopped and table:
             # a watch round brought bids (tasks back in the pool, claims of a grown view): every
-            # robot that completed it saw that, and all take up allocating again together
+            # robot that completed it saw that, and all take up allocating again together. So
+            # does a robot that did not complete it: the bids say others allocate (the rounds
+            # after a restart or a heal), and a robot that slept through them would be dropped
+            # from their view, then let in at the next watch round, and so on
             self.stopped, self.quiet_rounds, self.idle_rounds = False, 0, 0
         else:
             self.stopped = self.stopped or self.quiet_rounds >= self.QUIET_ROUNDS or \

@@ -34,7 +34,9 @@ Optional hooks: ``flags_len`` (a fixed flags field, e.g. the paper's 103 bytes),
 (True: radio off for the rest of the run), ``finish(r, value, complete, now_us)`` (called
 when the node's radio goes off for the round; its dict is merged into the round's result),
 ``on_view(r, members, now_us)`` (the view a round starts with, before ``initial``) and
-``on_round_end(r, flags, members, complete)`` (who was heard, before ``finish``).
+``on_round_end(r, flags, members, complete, tainted)`` (who was heard, before ``finish``) and
+``partial_round(r)`` (True: some members may sleep through round r; the membership only lets
+robots in from it).
 """
 
 from __future__ import annotations
@@ -192,9 +194,11 @@ class Chaos:
         }
         ended = getattr(self.app, "on_round_end", None)
         if ended is not None:
-            ended(st.round, st.flags, st.members, st.complete)
+            ended(st.round, st.flags, st.members, st.complete, st.tainted)
         before = self.membership.mask
-        after = self.membership.end_round(st.flags, st.heard, st.complete, st.tainted)
+        partial = getattr(self.app, "partial_round", None)
+        after = self.membership.end_round(st.flags, st.heard, st.complete, st.tainted,
+                                          partial=partial is not None and partial(st.round))
         if after != before:
             result["next_members"] = members_of(after)
         finish = getattr(self.app, "finish", None)

@@ -110,13 +110,19 @@ class Membership:
             return self.base_initiator
         return members_of(self.mask)[0]
 
-    def end_round(self, flags: int, heard: bool, complete: bool, tainted: bool) -> int:
-        """The view for the next round; returns it (a mask)."""
+    def end_round(self, flags: int, heard: bool, complete: bool, tainted: bool, partial: bool = False) -> int:
+        """The view for the next round; returns it (a mask). ``partial``: a round that some
+        members may have slept through (the round after a failed watch round): who was heard
+        comes in, and nothing else is concluded from it (neither absence nor silence)."""
         if not self.cfg.enabled:
             return self.mask
         me = 1 << self.node
         if complete and not tainted:
             self.silent, self.missing, self.self_start = 0, {}, False
+            return self.mask
+        if partial:
+            if heard:
+                self.mask |= (flags | me) & self.full
             return self.mask
         if complete:
             self.self_start = False
