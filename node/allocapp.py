@@ -708,6 +708,8 @@ class AataApp(_Allocating):
         self._watch = False
         self.page_view: dict[int, int] = {}  # task -> the view its page completed in
         self._looked_us: int | None = None  # when this robot last looked for tasks to start an epoch on
+        self._born_us: int | None = None  # when this life began (a later life: the tasks before are not its own)
+        self._byte: tuple = (None, None, 0)  # (epoch, page, its check byte): computed once a round
 
     def pending(self) -> bool:
         return bool(self.epoch)
@@ -715,8 +717,17 @@ class AataApp(_Allocating):
     def _page_tasks(self) -> list[int]:
         return self.epoch[self.page * self.per_page:(self.page + 1) * self.per_page]
 
+    def available(self, now_us: int) -> list[Task]:
+        # a robot restarted with no memory cannot know who holds the tasks that arrived before
+        # it came back: an epoch on them would be its alone (the others hold them allocated),
+        # and it would never complete; it bids on what arrives from then on, with everyone else
+        born = self._born_us or 0
+        return [t for t in super().available(now_us) if t.arrival_us >= born]
+
     def wants_round(self, r: int, now_us: int) -> bool:
         self._watch = False
+        if self._born_us is None:
+            self._born_us = now_us if r > 0 else 0
         if not self.epoch:
             ts = self.available(now_us)
             # tasks that arrived since this robot last looked: every robot sees them arrive at the
@@ -786,14 +797,29 @@ class AataApp(_Allocating):
             self.epoch = []
         return out
 
+    WATCH_BYTE = 0xFF
+
+    def _page_byte(self) -> int:
+        """The page's check byte: the same for every robot running the same page of the same
+        epoch (a hash of the epoch's tasks and the page), another for a watch round (no epoch).
+        The page number alone let robots whose epochs held other tasks (a restart, a split)
+        read each other's bids for the wrong tasks; now that happens with 1 pair in 255."""
+        if not self.epoch:
+            return self.WATCH_BYTE
+        epoch, page, byte = self._byte
+        if epoch is not self.epoch or page != self.page:
+            byte = rng.mix64("aata-page", self.page, *self.epoch) % self.WATCH_BYTE
+            self._byte = (self.epoch, self.page, byte)
+        return byte
+
     def encode(self, value: tuple) -> bytes:
-        return bytes([self.page & 0xFF]) + struct.pack(f">{len(value)}H", *value)
+        return bytes([self._page_byte()]) + struct.pack(f">{len(value)}H", *value)
 
     def decode(self, data: bytes) -> tuple:
         k = self.n * self.per_page
         if len(data) != 1 + 2 * k:
             raise ValueError("not an AATA page of this fleet")
-        if data[0] != self.page & 0xFF:
+        if data[0] != self._page_byte():
             raise NotOurs("another page: the sender's epoch differs")
         return struct.unpack(f">{k}H", data[1:])
 
