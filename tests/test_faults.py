@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from analysis import log, replay
 from analysis import summary as summary_mod
 from node.apps import MaxApp
-from node.chaos import Chaos, RoundState
+from node.chaos import Chaos, NotOurs, RoundState
 from node.launcher import RunOptions, launch
 from node.protocols.membership import Membership, MembershipConfig, view_id
 from node.radio import Outcome, Rx
@@ -416,3 +416,142 @@ def test_a_kill_after_the_last_round_that_runs_is_not_applied(tmp_path):
     killed: dict[int, int] = {}
     robots = inproc_mod.run(sc, kill={3: 5}, killed=killed)  # (no round 5 in this run)
     assert killed == {} and all(r.done for r in robots)
+
+
+# --- sleepers, watch rounds and views that differ (found by probes, 2026-12-18) ------------
+
+def test_a_partial_round_lets_robots_in_and_concludes_nothing_else():
+    m = Membership(0, 5, MembershipConfig(suspect_rounds=1, isolation_rounds=1))
+    m.mask = 0b00111
+    # robots 1 and 2 missing (asleep), robot 4 heard: it comes in, nobody goes out
+    assert m.end_round(0b10001, True, False, True, partial=True) == 0b10111
+    assert m.missing == {} and not m.self_start
+    # silence in such a round is no evidence of a cut either (isolation_rounds = 1 would isolate)
+    assert m.end_round(0, False, False, False, partial=True) == 0b10111
+    assert m.silent == 0 and not m.self_start and m.initiator() == 0
+    # the same rounds, not partial: robot 1 and 2 out at once, then alone
+    assert m.end_round(0b10001, True, False, True) == 0b10001
+    assert m.end_round(0, False, False, False) == 0b00001
+
+
+SLEEPERS = """
+[scenario]
+name = "{name}"
+seed = {seed}
+
+[robots]
+count = {n}
+layout = "{layout}"
+spacing_m = 20.0
+{columns}
+
+[radio]
+model = "udg"
+range_m = 25.0
+interference_range_m = {interference}
+
+[chaos]
+slot_us = 4500
+
+[tasks]
+count = {tasks}
+pattern = "{pattern}"
+area_m = [{area}, {area}]
+
+[allocation]
+strategy = "{strategy}"
+max_rounds = {rounds}
+{alloc}
+"""
+
+
+def run_sleepers(**kw):
+    text = SLEEPERS.format(**{"alloc": "", **kw}) + kw.get("faults", "")
+    sc = parse(text, f"{kw['name']}.toml")
+    s = summarise(sc, inproc.run(sc))
+    views_agreed(s)
+    completions_by_the_living(sc, s)
+    return sc, s
+
+
+def kill_restart(robot, at_round, back_at_round):
+    return (f'\n[[faults]]\nkind = "kill"\nrobot = {robot}\nat_round = {at_round}\n'
+            f'\n[[faults]]\nkind = "restart"\nrobot = {robot}\nat_round = {back_at_round}\n')
+
+
+def test_a_robot_that_stopped_is_taken_back_when_a_restart_sets_the_others_allocating():
+    # the cut vertex of a 5-robot line dies and comes back; robot 4 had stopped (its half done)
+    # when the others took up allocating again: it was dropped from their view, and at watch
+    # round 20 it woke into a view the others had left; the views merged only at round 40
+    sc, s = run_sleepers(name="line5", seed=3, n=5, layout="line", columns="", interference=45.0, tasks=12,
+                         pattern="static", area=300.0, strategy="dbta", rounds=40, alloc='layout = "20x13"', faults=kill_restart(2, 1, 10))
+    later = [row for row in s["per_round"] if row["round"] >= 15]
+    assert later and all(len(row["views"]) == 1 and row["views"][0]["members"] == list(range(5))
+                         and row["nodes_complete"] == 5 for row in later), \
+        [(row["round"], row["views"]) for row in later]
+    assert s["tasks_lost"] == 0
+
+
+@pytest.mark.parametrize("strategy", ["dbta", "ibta"])
+def test_a_healed_partition_merges_the_robots_that_had_stopped_on_each_side(strategy):
+    # one robot on each side stopped before the heal: the others dropped them, then took them
+    # back at every watch round and dropped them again (a 10-round cycle to the end of the run)
+    sc, s = run_sleepers(name="grid8", seed=72, n=8, layout="grid", columns="columns = 4", interference=35.0,
+                         tasks=12, pattern="continuous", area=200.0, strategy=strategy, rounds=40, faults="""
+[[faults]]
+kind = "partition"
+groups = [[0, 1, 4, 5], [2, 3, 6, 7]]
+from_round = 1
+to_round = 15
+""")
+    rows = {row["round"]: row for row in s["per_round"]}
+    whole = [r for r, row in rows.items() if r > 15 and row["nodes_complete"] == 8]
+    assert whole and min(whole) <= 22, sorted(whole)
+    # once whole, the fleet stays whole: every round from then on completes for all eight
+    assert all(rows[r]["nodes_complete"] == 8 for r in rows if r >= min(whole)), \
+        [(r, rows[r]["nodes_complete"]) for r in sorted(rows) if r >= min(whole)]
+
+
+def test_aata_after_a_restart_agrees_again_and_runs_no_epoch_it_cannot_complete():
+    # robot 1 comes back with no memory: it used to start an epoch on the tasks the others hold
+    # (page rounds against their watch rounds), and no round completed again
+    sc, s = run_sleepers(name="aata2", seed=33, n=2, layout="line", columns="", interference=35.0, tasks=2,
+                         pattern="static", area=200.0, strategy="aata", rounds=60, faults=kill_restart(1, 2, 7))
+    later = [row for row in s["per_round"] if row["round"] >= 10]
+    assert later and all(row["watch"] and row["nodes_complete"] == 2 for row in later), \
+        [(row["round"], row["nodes_complete"], row["watch"]) for row in later]
+    # the task robot 1 held when it died is lost: nobody noticed the death (everyone slept
+    # through it) and its new life cannot know the task (docs/membership.md)
+    assert s["tasks_lost"] == 1
+
+
+@pytest.mark.parametrize("strategy", ["dbta", "ibta"])
+@pytest.mark.parametrize("at_round, back_at_round", [(2, 7), (12, 17)])
+def test_dbta_and_ibta_give_a_restarted_robot_back_the_task_nobody_holds(strategy, at_round, back_at_round):
+    # the AATA case above, and the same with the death and the return between two watch rounds
+    # (everyone asleep): the new life bids for every task it sees, the holder defends its own,
+    # and the task nobody holds any more is won back and done
+    sc, s = run_sleepers(name="two", seed=33, n=2, layout="line", columns="", interference=35.0, tasks=2,
+                         pattern="static", area=200.0, strategy=strategy, rounds=60,
+                         faults=kill_restart(1, at_round, back_at_round))
+    assert s["tasks_lost"] == 0 and s["tasks_completed"] == 2, s
+    rows = {row["round"]: row for row in s["per_round"]}
+    assert max(rows) > back_at_round + 4 and rows[max(rows)]["nodes_complete"] == 2
+
+
+def test_aata_pages_of_different_epochs_are_not_read_as_each_others():
+    sc = parse(SLEEPERS.format(name="a", seed=1, n=3, layout="line", columns="", interference=45.0, tasks=6,
+                               pattern="static", area=100.0, strategy="aata", rounds=4, alloc=""), "a.toml")
+    from node.allocapp import AataApp
+    a, b, c = (AataApp(k, sc, sc.task_list(), (0.0, 0.0), 4500, k == 0) for k in range(3))
+    a.epoch, b.epoch, c.epoch = [0, 1, 2], [3, 4, 5], [0, 1, 2]  # page 0 of each
+    frame = a.encode(a.initial(0, 0))
+    assert c.decode(frame) == a.initial(0, 0)  # the same epoch and page: its bids are read
+    with pytest.raises(NotOurs):
+        b.decode(frame)  # another epoch at the same page number: not read as bids for its tasks
+    c.page = 1
+    with pytest.raises(NotOurs):
+        c.decode(frame)
+    a.epoch = b.epoch = []  # watch rounds agree whatever pages each robot ran before
+    a.page, b.page = 5, 0
+    assert b.decode(a.encode(a.initial(0, 0))) == a.initial(0, 0)
