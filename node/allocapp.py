@@ -213,8 +213,11 @@ class _Allocating:
         if complete and not tainted:
             self.rewatch = 0
         elif self.watch_round(r):  # (also for a robot still allocating: it may stop now)
-            self.rewatch = self.REWATCH_ROUNDS
-        elif partial and not flags & ~members:  # (robots heard out of my view: one more round)
+            # only when views differ (another view's frames, robots out of mine): a watch round
+            # of one view that the radio failed (a long chain, too few slots) is left to the
+            # next watch round, since its robots that completed it sleep through the next one
+            self.rewatch = self.REWATCH_ROUNDS if tainted or flags & ~members else 0
+        elif partial:  # (failed too: the next watch round tries again)
             self.rewatch = max(0, self.rewatch - 1)
         self._heard_now = flags
         for j in range(self.scenario.n):
@@ -316,15 +319,16 @@ class _Allocating:
         """Allocation is over for now: take part in every ``watch_every_rounds``-th round (to the
         end of the run: a moment every robot agrees on), to notice robots that die late.
 
-        A watch round that did not complete, or heard another view, says the views differ (a
-        robot woke into a view the others left while it slept, or one came back). Everyone who
-        took part in it then holds the union of who was heard, so the robot also takes part in
-        the next round (``REWATCH_ROUNDS``), in which those views are the same and the round
-        can complete; and in one more after each such round that heard robots out of its view
-        (the union had not reached everyone yet). Waiting for the next watch round instead
-        left the views apart for two of them (20 s each), and robots that had taken up
-        allocating again dropped the sleepers anew. Robots that completed the watch round
-        sleep through those rounds: they only let robots in (:meth:`partial_round`)."""
+        A watch round that failed and heard another view (its frames, or robots out of this
+        robot's view) says the views differ (a robot woke into a view the others left while it
+        slept, or one came back). Everyone who took part in it then holds the union of who was
+        heard, so the robot also takes part in the next round (``REWATCH_ROUNDS``), in which
+        those views are the same and the round can complete. Waiting for the next watch round instead left the views apart for two of
+        them (20 s each), and robots that had taken up allocating again dropped the sleepers
+        anew. Robots that completed the watch round sleep through that round: it only lets
+        robots in (:meth:`partial_round`). (Taking part in one more round after each partial
+        round that heard robots out of the view was not needed in the probes' three cases;
+        in a split grid whose AATA half never agrees again, it kept robots on round after round.)"""
         if not self.watch_round(r) and not self.rewatch:
             return False
         self.watch_rounds += 1
@@ -709,7 +713,14 @@ class AataApp(_Allocating):
         self.page_view: dict[int, int] = {}  # task -> the view its page completed in
         self._looked_us: int | None = None  # when this robot last looked for tasks to start an epoch on
         self._born_us: int | None = None  # when this life began (a later life: the tasks before are not its own)
-        self._byte: tuple = (None, None, 0)  # (epoch, page, its check byte): computed once a round
+
+    # no round after a failed watch round (see _Allocating.watching): a robot that joins an
+    # epoch's page round with a watch frame fails it for everyone, and AATA allocates only on
+    # agreed pages anyway. Measured with it (docs/membership.md), on AATA variants of the probes'
+    # three cases (seeds 1-3, 72): no task, conflict or makespan changed, radio-on rose 4-18 %
+    # (two grid runs ended in one view, not two); the fault study's split grid took 26 % more
+    # radio-on, and one of its seeds converged 4 times later
+    REWATCH_ROUNDS = 0
 
     def pending(self) -> bool:
         return bool(self.epoch)
@@ -800,17 +811,15 @@ class AataApp(_Allocating):
     WATCH_BYTE = 0xFF
 
     def _page_byte(self) -> int:
-        """The page's check byte: the same for every robot running the same page of the same
-        epoch (a hash of the epoch's tasks and the page), another for a watch round (no epoch).
-        The page number alone let robots whose epochs held other tasks (a restart, a split)
-        read each other's bids for the wrong tasks; now that happens with 1 pair in 255."""
-        if not self.epoch:
-            return self.WATCH_BYTE
-        epoch, page, byte = self._byte
-        if epoch is not self.epoch or page != self.page:
-            byte = rng.mix64("aata-page", self.page, *self.epoch) % self.WATCH_BYTE
-            self._byte = (self.epoch, self.page, byte)
-        return byte
+        """The frame's first byte: the page number (mod 255), or ``WATCH_BYTE`` in a watch round
+        (no epoch), so that watch rounds agree whatever pages each robot ran before.
+
+        It does not tell epochs apart. Robots of one view whose epochs hold different tasks (a
+        page completed at some of them and not at others) read each other's bids by position,
+        for the wrong tasks. A hash of the epoch's tasks was tried: their rounds then failed
+        instead, and the epochs did not meet again (the fault study's split grid, seed 1: no
+        robot of one half completed rounds 72-79). See docs/membership.md."""
+        return self.page % self.WATCH_BYTE if self.epoch else self.WATCH_BYTE
 
     def encode(self, value: tuple) -> bytes:
         return bytes([self._page_byte()]) + struct.pack(f">{len(value)}H", *value)
