@@ -539,19 +539,50 @@ def test_dbta_and_ibta_give_a_restarted_robot_back_the_task_nobody_holds(strateg
     assert max(rows) > back_at_round + 4 and rows[max(rows)]["nodes_complete"] == 2
 
 
-def test_aata_pages_of_different_epochs_are_not_read_as_each_others():
+def test_only_a_watch_round_that_heard_another_view_keeps_robots_on_for_the_next_round():
+    sc = parse(SLEEPERS.format(name="a", seed=1, n=3, layout="line", columns="", interference=45.0, tasks=6,
+                               pattern="static", area=100.0, strategy="dbta", rounds=40, alloc=""), "a.toml")
+    from node.allocapp import AataApp, DbtaApp
+    every = sc.membership.watch_every_rounds
+    app = DbtaApp(0, sc, sc.task_list(), (0.0, 0.0), 4500, True)
+    app._watch = True
+    # failed within one view (the radio's doing): its robots that completed it sleep through
+    # the next round, which could not complete; the next watch round tries again
+    app.on_round_end(every, 0b011, 0b011, False, False)
+    assert app.rewatch == 0 and not app.watching(every + 1, 0)
+    # it heard another view's frames, or a robot out of its view: the views differ
+    app.on_round_end(every, 0b011, 0b011, False, True)
+    assert app.rewatch == 1 and app.watching(every + 1, 0) and app.partial_round(every + 1)
+    app.on_round_end(every + 1, 0b111, 0b011, False, False)  # the partial round failed too
+    assert app.rewatch == 0 and not app.watching(every + 2, 0)
+    app.on_round_end(2 * every, 0b111, 0b011, False, False)
+    assert app.rewatch == 1
+    app.on_round_end(2 * every + 1, 0b111, 0b111, True, False)
+    assert app.rewatch == 0
+    # AATA does not take part in that round (a watch frame fails an epoch's page round)
+    aata = AataApp(0, sc, sc.task_list(), (0.0, 0.0), 4500, True)
+    aata.on_round_end(every, 0b111, 0b011, False, True)
+    assert aata.rewatch == 0 and not aata.watching(every + 1, 0)
+
+
+def test_aata_watch_frames_agree_whatever_pages_ran_before_and_are_not_pages():
     sc = parse(SLEEPERS.format(name="a", seed=1, n=3, layout="line", columns="", interference=45.0, tasks=6,
                                pattern="static", area=100.0, strategy="aata", rounds=4, alloc=""), "a.toml")
     from node.allocapp import AataApp
     a, b, c = (AataApp(k, sc, sc.task_list(), (0.0, 0.0), 4500, k == 0) for k in range(3))
-    a.epoch, b.epoch, c.epoch = [0, 1, 2], [3, 4, 5], [0, 1, 2]  # page 0 of each
+    a.epoch, c.epoch = [0, 1, 2], [0, 1, 2]  # page 0 of the same epoch: its bids are read
     frame = a.encode(a.initial(0, 0))
-    assert c.decode(frame) == a.initial(0, 0)  # the same epoch and page: its bids are read
-    with pytest.raises(NotOurs):
-        b.decode(frame)  # another epoch at the same page number: not read as bids for its tasks
+    assert c.decode(frame) == a.initial(0, 0)
     c.page = 1
     with pytest.raises(NotOurs):
-        c.decode(frame)
-    a.epoch = b.epoch = []  # watch rounds agree whatever pages each robot ran before
-    a.page, b.page = 5, 0
-    assert b.decode(a.encode(a.initial(0, 0))) == a.initial(0, 0)
+        c.decode(frame)  # another page
+    with pytest.raises(NotOurs):
+        b.decode(frame)  # b runs no epoch (a watch round): a page is not a watch frame
+    a.epoch, a.page = [], 5  # watch frames agree whatever page each robot's last epoch reached
+    watch = a.encode(a.initial(0, 0))
+    assert b.decode(watch) == a.initial(0, 0)
+    with pytest.raises(NotOurs):
+        c.decode(watch)  # and a robot in an epoch does not read a watch frame as its page
+    c.page = 255  # (page numbers wrap at 255: page 255 is not taken for a watch frame)
+    with pytest.raises(NotOurs):
+        c.decode(watch)
