@@ -227,7 +227,7 @@ class _Allocating:
                 self.unheard_watch.pop(j, None)
                 self.out_complete.pop(j, None)
                 continue
-            if not partial:  # (a complete partial round is agreed evidence all the same)
+            if not partial:  # (asleep, not unheard; out_complete still counts a complete one)
                 self.unheard[j] = self.unheard.get(j, 0) + 1
             if watch:
                 self.unheard_watch[j] = self.unheard_watch.get(j, 0) + 1
@@ -323,12 +323,13 @@ class _Allocating:
         robot's view) says the views differ (a robot woke into a view the others left while it
         slept, or one came back). Everyone who took part in it then holds the union of who was
         heard, so the robot also takes part in the next round (``REWATCH_ROUNDS``), in which
-        those views are the same and the round can complete. Waiting for the next watch round instead left the views apart for two of
-        them (20 s each), and robots that had taken up allocating again dropped the sleepers
-        anew. Robots that completed the watch round sleep through that round: it only lets
-        robots in (:meth:`partial_round`). (Taking part in one more round after each partial
-        round that heard robots out of the view was not needed in the probes' three cases;
-        in a split grid whose AATA half never agrees again, it kept robots on round after round.)"""
+        those views are the same and the round can complete. Waiting for the next watch round
+        instead left the views apart for two of them (20 s each), and robots that had taken up
+        allocating again dropped the sleepers anew. Robots that completed the watch round sleep
+        through that round: it only lets robots in (:meth:`partial_round`). (Taking part in one
+        more round after each partial round that heard robots out of the view was not needed
+        in the probes' three cases; in a split grid whose AATA half never agrees again, it kept
+        robots on round after round.)"""
         if not self.watch_round(r) and not self.rewatch:
             return False
         self.watch_rounds += 1
