@@ -159,6 +159,7 @@ class _Allocating:
         self.gone: set[int] = set()  # robots whose tasks I re-pooled (until they are back in my view)
         self.watch_rounds = 0  # watch rounds I took part in
         self.rewatch = 0  # rounds left that I take part in after a watch round that failed
+        self._first_round: int | None = None  # the first round of this life (> 0: a restart's)
         self._fps = 1  # frames per slot (DBTA_i with more entries than a frame holds: more)
 
     def _latest_assign_us(self, r: int) -> int:
@@ -197,6 +198,14 @@ class _Allocating:
                                                        if v & grown != grown and fin.get(t, 0) > now_us
                                                        and self.allocated.get(t) == self.node)})
         self.view = members
+
+    def _begin_life(self, r: int) -> bool:
+        """Note round r as this life's first if none is yet; True only then, and only for a
+        later life (a restart: a fresh application that knows nobody's plans or tasks)."""
+        if self._first_round is not None:
+            return False
+        self._first_round = r
+        return r > 0
 
     # after a watch round that failed, the rounds a robot also takes part in (see watching)
     REWATCH_ROUNDS = 1
@@ -567,7 +576,6 @@ class RdbtaApp(DbtaApp):
         # the robots whose plans every member knows: those of my last refinement (at the start
         # nobody has set out, and everybody knows it), less those re-pooled and back since
         self.known = self.full
-        self._first_round: int | None = None
         self.refinements: list[dict] = []
         self._since = False  # something was allocated since the last refinement
         self._last_alloc = -1  # the last complete round that allocated
@@ -594,10 +602,8 @@ class RdbtaApp(DbtaApp):
         return out
 
     def on_view(self, r: int, members: int, now_us: int) -> None:
-        if self._first_round is None:
-            self._first_round = r
-            if r > 0:  # a later life (a restart): it knows nobody's plans
-                self.known = 0
+        if self._begin_life(r):
+            self.known = 0
         self.known &= ~(members & self._gone_mask())  # back after its tasks were re-pooled
         super().on_view(r, members, now_us)
         self._view_at[r] = members
@@ -713,7 +719,7 @@ class AataApp(_Allocating):
         self._watch = False
         self.page_view: dict[int, int] = {}  # task -> the view its page completed in
         self._looked_us: int | None = None  # when this robot last looked for tasks to start an epoch on
-        self._born_us: int | None = None  # when this life began (a later life: the tasks before are not its own)
+        self._born_us = 0  # when this life began (a later life: the tasks before are not its own)
 
     # no round after a failed watch round (see _Allocating.watching): a robot that joins an
     # epoch's page round with a watch frame fails it for everyone, and AATA allocates only on
@@ -733,13 +739,12 @@ class AataApp(_Allocating):
         # a robot restarted with no memory cannot know who holds the tasks that arrived before
         # it came back: an epoch on them would be its alone (the others hold them allocated),
         # and it would never complete; it bids on what arrives from then on, with everyone else
-        born = self._born_us or 0
-        return [t for t in super().available(now_us) if t.arrival_us >= born]
+        return [t for t in super().available(now_us) if t.arrival_us >= self._born_us]
 
     def wants_round(self, r: int, now_us: int) -> bool:
         self._watch = False
-        if self._born_us is None:
-            self._born_us = now_us if r > 0 else 0
+        if self._begin_life(r):
+            self._born_us = now_us
         if not self.epoch:
             ts = self.available(now_us)
             # tasks that arrived since this robot last looked: every robot sees them arrive at the

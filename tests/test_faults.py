@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from analysis import log, replay
 from analysis import summary as summary_mod
+from node.allocapp import AataApp, DbtaApp
 from node.apps import MaxApp
 from node.chaos import Chaos, NotOurs, RoundState
 from node.launcher import RunOptions, launch
@@ -542,7 +543,6 @@ def test_dbta_and_ibta_give_a_restarted_robot_back_the_task_nobody_holds(strateg
 def test_only_a_watch_round_that_heard_another_view_keeps_robots_on_for_the_next_round():
     sc = parse(SLEEPERS.format(name="a", seed=1, n=3, layout="line", columns="", interference=45.0, tasks=6,
                                pattern="static", area=100.0, strategy="dbta", rounds=40, alloc=""), "a.toml")
-    from node.allocapp import AataApp, DbtaApp
     every = sc.membership.watch_every_rounds
     app = DbtaApp(0, sc, sc.task_list(), (0.0, 0.0), 4500, True)
     app._watch = True
@@ -568,7 +568,6 @@ def test_only_a_watch_round_that_heard_another_view_keeps_robots_on_for_the_next
 def test_aata_watch_frames_agree_whatever_pages_ran_before_and_are_not_pages():
     sc = parse(SLEEPERS.format(name="a", seed=1, n=3, layout="line", columns="", interference=45.0, tasks=6,
                                pattern="static", area=100.0, strategy="aata", rounds=4, alloc=""), "a.toml")
-    from node.allocapp import AataApp
     a, b, c = (AataApp(k, sc, sc.task_list(), (0.0, 0.0), 4500, k == 0) for k in range(3))
     a.epoch, c.epoch = [0, 1, 2], [0, 1, 2]  # page 0 of the same epoch: its bids are read
     frame = a.encode(a.initial(0, 0))
