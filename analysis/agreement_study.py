@@ -26,7 +26,7 @@ def cases(n: int, seed: int = 5) -> list[tuple[int, int, int, str]]:
              rng.choice(["static", "continuous", "spiking"])) for _ in range(n)]
 
 
-AGREEMENT = ("conflicts", "duplicated_tasks", "tasks_lost", "unallocated", "tasks_completed")
+AGREEMENT = ("conflicts", "duplicated_tasks", "tasks_lost", "unallocated", "tasks_completed", "rounds_disagreeing")
 QUALITY = ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "route_makespan_s", "makespan_s",
            "convergence_s")
 
@@ -79,9 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         bad = []
         for c in todo:
             m = run(strategy, *c)
-            if m["conflicts"] or m["duplicated_tasks"] or m["tasks_lost"] or m["unallocated"] or m["tasks_completed"] != c[1]:
+            if m["conflicts"] or m["duplicated_tasks"] or m["tasks_lost"] or m["unallocated"] or \
+                    m["tasks_completed"] != c[1] or m["rounds_disagreeing"]:
                 bad.append((c, m))
-        print(f"{strategy}: {len(bad)} of {len(todo)} cases with a task done twice or not at all")
+        print(f"{strategy}: {len(bad)} of {len(todo)} cases with a task done twice or not at all, or a round "
+              "whose complete robots of one view held different tables")
         for c, m in bad:
             print(f"  robots={c[0]} tasks={c[1]} seed={c[2]} pattern={c[3]}: {m}")
     return 0

@@ -130,6 +130,12 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
         if alloc_run:
             views = {json.dumps(v.get("value")) for v in completed.values()}
             row["agree"] = bool(completed) and len(views) == 1
+            # Chaos's guarantee: robots that complete a round in one view hold one table (two
+            # views, a split fleet, may differ). A round that breaks it is a protocol fault
+            held: dict[Any, set[str]] = {}
+            for v in completed.values():
+                held.setdefault(v.get("view"), set()).add(json.dumps(v.get("value")))
+            row["split_views"] = sorted((w for w, vals in held.items() if len(vals) > 1), key=str)
             allocated = {}
             for v in per.values():
                 allocated.update(v.get("allocation") or {})
@@ -280,6 +286,9 @@ def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: lis
         "route_makespan_s": round(route_makespan_s(scenario, queues, tasks), 6),
         "convergence_s": convergence_s,
         "rounds_with_allocation": sum(1 for x in rounds if x.get("tasks_allocated")),
+        # rounds in which robots that completed them in one view held different tables (a fault
+        # of the protocol or the strategy, never of the radio: should be 0)
+        "rounds_disagreeing": sum(1 for x in rounds if x.get("split_views")),
         "conflicts": sum(1 for v in owners.values() if len(v) > 1),
         "unallocated": len(tasks) - len(set(owners) | set(views)),
         "queues": queues,
@@ -311,6 +320,9 @@ def alloc_rows(summary: dict) -> list[list[str]]:
         ["pattern", summary["pattern"]],
         ["tasks allocated / total", f"{summary['tasks_allocated']}/{summary['tasks_total']}"],
         ["conflicts (taken twice)", str(summary["conflicts"])],
+        *([["rounds complete with differing tables", f"{summary['rounds_disagreeing']} (a protocol fault: "
+                                                     "robots of one view should agree)"]]
+          if summary.get("rounds_disagreeing") else []),
         ["unallocated", str(summary["unallocated"])],
         ["re-allocated / lost / done twice", f"{summary.get('tasks_reallocated', 0)} / {summary.get('tasks_lost', 0)} / "
                                              f"{summary.get('duplicated_tasks', 0)} ({summary.get('duplicated_work_s', 0):.0f} s of work)"],
