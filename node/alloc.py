@@ -100,6 +100,11 @@ def _rank(e: Entry) -> tuple[int, int, int]:
     return (e.bid, -e.winner, -e.priority)
 
 
+def ranks_above(a: Entry, b: Entry) -> bool:
+    """Entry a beats entry b of the same task in a merge."""
+    return _rank(a) > _rank(b)
+
+
 def _better(a: Entry, b: Entry) -> Entry:
     return a if _rank(a) >= _rank(b) else b
 

@@ -34,8 +34,11 @@ waits for. What the robots do with it:
   did after that may be done twice, and is counted).
 - **A view that grows** (a partition heals, a robot rejoins): this robot re-announces the tasks
   it won while the newcomers were out of its view and has not finished, a few a round, with the
-  entries it won them on; whoever knows another owner defends it with that owner's entry, the
-  better bid keeps the task and the loser drops it if it has not set out (repairs).
+  entries it won them on; whoever knows another owner with a better entry defends the task with
+  that entry, the better bid keeps the task and the loser drops it if it has not set out
+  (repairs). A defence goes into the defender's own contribution: at once if it hears the claim
+  before its first frame of the round, else in its next round (its flag is out, and robots may
+  complete the round without ever seeing an entry added later).
 - **Watch rounds.** After the last task is allocated the robots still take part in one round in
   ``membership.watch_every_rounds`` (10: every 20 s) to the end of the run, so that a robot
   dying late is still noticed and its tasks reallocated. Their radio-on time is reported apart
@@ -128,6 +131,11 @@ class Executor:
                 return (x + (task.x_m - x) * k, y + (task.y_m - y) * k)
             x, y = task.x_m, task.y_m
         return (x, y)
+
+
+# a task a round gave to another robot, kept because this robot defends it with a better entry
+# in its next contribution (dropped then, if that round does not give it back)
+KEPT_DEFENDED = "kept (defended next round)"
 
 
 class _Allocating:
@@ -298,9 +306,10 @@ class _Allocating:
                     self.won_view[task] = self.view
                 continue
             if old is not None and old == self.node and winner != self.node:
-                dropped = self.exec.drop(task, now_us)
-                self.repairs.append({"task": task, "to": winner, "at_us": now_us,
-                                     "what": "dropped" if dropped else "kept (already under way)"})
+                if self._defending_next(task):  # (likely won back next round: dropped then if not)
+                    self.repairs.append({"task": task, "to": winner, "at_us": now_us, "what": KEPT_DEFENDED})
+                else:
+                    self._drop(task, winner, now_us)
             if old is not None and old in self.plans:
                 self.plans[old] = [p for p in self.plans[old] if p[0] != task]
             self.allocated[task] = winner
@@ -312,6 +321,15 @@ class _Allocating:
                 self.won_view[task] = self.view
             if winner == self.node and not self.exec.holds(task):
                 self.exec.assign(self.by_id[task], now_us)
+
+    def _drop(self, task: int, to: int, now_us: int) -> None:
+        dropped = self.exec.drop(task, now_us)
+        self.repairs.append({"task": task, "to": to, "at_us": now_us,
+                             "what": "dropped" if dropped else "kept (already under way)"})
+
+    def _defending_next(self, task: int) -> bool:
+        """This robot will defend its hold of ``task`` in its next contribution (DBTA/IBTA)."""
+        return False
 
     def summary(self) -> dict:
         return {"queue": [[t, s, f] for t, s, f in self.exec.done],
@@ -363,12 +381,15 @@ class DbtaApp(_Allocating):
         self.capacity = self.layout.entries_per_frame * self.frames_per_slot
         self.dynamic = self.cfg.kind != "ibta"
         self.rule = "all_wins" if self.cfg.kind == "ibta" else self.cfg.rule
-        self.initiator = initiator
+        self.initiator = initiator  # opens the next round (Chaos says so each round: initiates)
+        self.lead = initiator  # the scenario's initiator (Algorithm 1's: initiator_bids bids)
         self.bid_override = bid_override  # tests: a fixed bid matrix robot -> task -> bid
         self._prefs: list[tuple[int, int]] = []
         self._placed = 0
         self._bid_done = False
         self.claims: list[Entry] = []  # my wins of a round I did not see complete
+        self.defences: dict[int, Entry] = {}  # task -> the better entry to defend it with next round
+        self._defending: list[Entry] = []  # the defences in this round's contribution
         self.quiet_rounds = 0  # complete rounds with an empty table since the last arrival
         self.idle_rounds = 0  # empty rounds, complete or not
         self.stopped = False  # allocation over (tasks may come back to the pool: see on_view)
@@ -404,31 +425,55 @@ class DbtaApp(_Allocating):
         claims = [c for c in self.claims if c.task not in self.allocated]
         self.claims = []
         claims += [self.won_with[t] for t in self.announce[:self.i] if t in self.won_with]
+        self._defending = [self.defences[t] for t in sorted(self.defences)[:self.i]]
+        claims += self._defending
         if claims:
             table = alloc.merge(table, tuple(claims), self.capacity)
         table, placed = alloc.place_bids(table, self.node, self._prefs, budget, self.capacity, self.dynamic)
         return table, placed
 
+    def initiates(self, r: int, initiator: bool) -> None:
+        self.initiator = initiator
+
     def initial(self, r: int, now_us: int) -> Table:
         self._prefs = self._my_prefs(now_us)
-        self._placed, self._bid_done = 0, False
-        # the scenario's initiator bids at the start; so does a robot whose view is itself alone
-        # (it hears no packet to bid on: a robot that drove out of everyone's range)
+        self._placed, self._bid_done, self._defending = 0, False, []
+        # the round's initiator bids at the start: its flag goes out with its first frame, and
+        # its bids must be in it (a robot that bid later, at its first reception, let the others
+        # complete the round without its bids: the views' initiators, robots that start rounds
+        # after a silence). So does a robot whose view is itself alone (it hears no packet to
+        # bid on: a robot that drove out of everyone's range)
         if self.initiator or self.view == 1 << self.node:
             self._bid_done = True
-            table, self._placed = self._bid((), min(self.cfg.initiator_bids, self.i))
+            table, self._placed = self._bid((), min(self.cfg.initiator_bids, self.i) if self.lead else self.i)
             return table
         return ()
 
     def _defend(self, table: Table) -> Table:
         """An entry for a task already allocated in my view competes with the entry it was
-        allocated on: the better bid keeps it (the join keeps the better entry)."""
+        allocated on: the better bid keeps it (the join keeps the better entry). For netflood,
+        which has no rounds to complete; Chaos robots defend a round later (:meth:`merge`)."""
         defence = [self.won_with[e.task] for e in table
                    if e.task in self.won_with and e != self.won_with[e.task]]
         return alloc.merge(table, tuple(defence), self.capacity) if defence else table
 
+    def _note_defences(self, table: Table) -> None:
+        """Entries that a better entry I know of (the one a task was allocated on in my view)
+        would beat: defend them in my contribution (:meth:`_bid`). That is this round's if I
+        have not bid yet (nothing of mine has gone out), else my next round's.
+
+        Never into the running round once I have transmitted: my flag is out, and robots can
+        complete the round without ever seeing an entry I add later. Adding it anyway let two
+        sets of robots complete one round with different tables (a re-announced task that
+        another robot held: each set allocated it to a different robot, and both did it)."""
+        for e in table:
+            w = self.won_with.get(e.task)
+            if w is not None and w != e and alloc.ranks_above(w, e):
+                self.defences[e.task] = w
+
     def merge(self, local: Table, received: Table) -> Table:
-        table = self._defend(alloc.merge(local, received, self.capacity))
+        table = alloc.merge(local, received, self.capacity)
+        self._note_defences(table)
         if not self._bid_done:
             self._bid_done = True
             table, self._placed = self._bid(table, self.i)
@@ -439,7 +484,12 @@ class DbtaApp(_Allocating):
         allocation = alloc.allocate(table, self.rule, self.max_priority)
         empty = not table and now_us >= self.last_arrival_us
         if complete:
+            self._settle_defences(table)
             self.apply(allocation, now_us, {e.task: e for e in table}, r)
+            for w in self._defending:  # my defences of my own tasks that did not win them back
+                owner = self.allocated.get(w.task)
+                if w.winner == self.node and owner not in (None, self.node) and self.exec.holds(w.task):
+                    self._drop(w.task, owner, now_us)
             self.quiet_rounds = self.quiet_rounds + 1 if empty else 0
         else:
             # an incomplete view may differ from everyone else's: take nothing from it, and
@@ -450,9 +500,25 @@ class DbtaApp(_Allocating):
         return {"value": [list(e) for e in table], "allocation": {str(t): w for t, w in sorted(allocation.items())},
                 "applied": complete, "placed": self._placed, "watch": self._watch}
 
+    def _defending_next(self, task: int) -> bool:
+        d = self.defences.get(task)
+        return d is not None and d.winner == self.node
+
+    def _settle_defences(self, table: Table) -> None:
+        """A complete round holds the join of everyone's contribution: the defences that were in
+        mine are in it (or beaten, or squeezed out by better bids), and so is every entry at
+        least as good as a defence I noted."""
+        for w in self._defending:
+            self.defences.pop(w.task, None)
+        got = {e.task: e for e in table}
+        for t, w in list(self.defences.items()):
+            if t in got and not alloc.ranks_above(w, got[t]):
+                del self.defences[t]
+
     def _stop_or_go(self, table: Table, complete: bool, empty: bool) -> None:
         """After a round: stop allocating (nothing left to bid on), or take it up again."""
-        self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims and not self.announce else 0
+        self.idle_rounds = self.idle_rounds + 1 if empty and not self.claims and not self.announce \
+            and not self.defences else 0
         if self.stopped and table:
             # a watch round brought bids (tasks back in the pool, claims of a grown view): every
             # robot that completed it saw that, and all take up allocating again together. So

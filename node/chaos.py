@@ -36,7 +36,10 @@ when the node's radio goes off for the round; its dict is merged into the round'
 ``on_view(r, members, now_us)`` (the view a round starts with, before ``initial``) and
 ``on_round_end(r, flags, members, complete, tainted)`` (who was heard, before ``finish``) and
 ``partial_round(r)`` (True: some members may sleep through round r; the membership only lets
-robots in from it).
+robots in from it) and ``initiates(r, initiator)`` (before ``initial``: whether this node opens
+round r, transmitting before it hears anything; its flag goes out in that first frame, so its
+whole contribution must be in the initial value. The membership picks the initiator per view,
+and after a silent round a node initiates itself, so this is not always the scenario's).
 """
 
 from __future__ import annotations
@@ -176,6 +179,9 @@ class Chaos:
         on_view = getattr(self.app, "on_view", None)
         if on_view is not None:
             on_view(r, mem.mask, now_us)
+        initiates = getattr(self.app, "initiates", None)
+        if initiates is not None:
+            initiates(r, init)
         self.st = RoundState(round=r, start=tick, flags=1 << self.node, value=self.app.initial(r, now_us),
                              joined=init, tx_next=init, members=mem.mask, view=mem.view, initiator=mem.initiator())
         if mem.mask == 1 << self.node:

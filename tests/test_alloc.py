@@ -6,13 +6,14 @@ import random
 from dataclasses import replace
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from analysis import summary as summary_mod
 from analysis.log import json_messages as log_json
 from node import alloc
 from node.alloc import Entry, LAYOUTS
+from node.allocapp import KEPT_DEFENDED, DbtaApp
 from node.chaos import HEADER_BYTES
 from node.radio import Rx
 from node.scenario import load, parse
@@ -250,6 +251,88 @@ def test_aata_equals_the_centralized_allocation_of_the_bid_matrix():
     assert len(pages) == -(-12 // robots[0].app.per_page)  # as many rounds as pages of bids
 
 
+# --- one view, one table: Chaos's guarantee, kept by the strategies ------------------------------
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(robots=st.integers(2, 9), tasks=st.integers(1, 30), seed=st.integers(0, 10_000),
+       pattern=st.sampled_from(["static", "continuous"]),
+       strategy=st.sampled_from(["dbta", "dbta3", "ibta", "pdbta2", "rdbta"]))
+# found by running many: a task re-announced to a grown view and defended by its holder after
+# the holder's flag was in (robots completed the round on either table, and each set did the task)
+@example(robots=4, tasks=28, seed=1024, pattern="continuous", strategy="dbta3")
+@example(robots=4, tasks=28, seed=392, pattern="static", strategy="dbta3")
+def test_robots_that_complete_a_round_in_one_view_hold_one_table(robots, tasks, seed, pattern, strategy):
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(robots=robots, tasks=tasks, seed=seed,
+                                                                 strategy=strategy)
+    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
+    s = summarise(sc, inproc.run(sc))
+    assert s["rounds_disagreeing"] == 0, [(r["round"], r["split_views"]) for r in s["per_round"] if r["split_views"]]
+    assert sum(1 for r in s["per_round"] if r["nodes_complete"]) > 0
+    assert s["conflicts"] == 0 and s["duplicated_tasks"] == 0 and s["tasks_completed"] == tasks
+
+
+def test_a_defence_goes_into_the_robots_own_contribution_never_after_it():
+    sc = small("dbta", "static", tasks=6)
+    app = DbtaApp(3, sc, sc.task_list(), (0.0, 0.0), sc.chaos.slot_us, False, bid_override={3: {}})
+    mine = Entry(4, 3, 1, 64210)
+    app.allocated[4], app.won_with[4] = 3, mine  # robot 3 won task 4 in a round others missed
+    app.exec.assign(app.by_id[4], 10_000_000)  # (it sets out at 10 s)
+    worse = Entry(4, 1, 1, 63758)  # robot 1 re-announces its own win of it
+    other = Entry(0, 2, 1, 60000)
+    # heard before robot 3 first transmits: the defence is part of what its flag stands for
+    app.initial(4, 0)
+    assert mine in app.merge((), (worse,))
+    assert app.defences == {4: mine} and app._defending == [mine]
+    app.defences.clear()
+    # heard after: its flag is out, robots may complete the round without it: not now
+    app.initial(5, 0)
+    table = app.merge(app.merge((), (other,)), (worse,))
+    assert mine not in table and worse in table and app.defences == {4: mine}
+    app.finish(5, table, True, 0)  # the round gave task 4 to robot 1: kept, to defend next round
+    assert app.allocated[4] == 1 and app.exec.holds(4) and app.defences == {4: mine}
+    assert app.repairs[-1]["what"] == KEPT_DEFENDED
+    route = list(app.exec.done)
+    app.initial(6, 0)
+    table = app.merge((), (worse,))
+    assert mine in table  # in its next contribution: the better bid wins it back
+    app.finish(6, table, True, 0)
+    assert app.allocated[4] == 3 and app.defences == {} and app.exec.done == route  # (where it was)
+    # a defence that does not win the task back: dropped after its round, not set out yet
+    app.allocated[4], app.won_with[4], app.defences[4] = 1, worse, mine  # (as after round 5)
+    app.initiates(7, True)
+    table = app.initial(7, 0)  # robot 3 opens round 7: its defence goes out with its first frame
+    assert mine in table and app._defending == [mine]
+    table = app.merge(table, (Entry(4, 2, 1, 65000),))  # a better claim than both
+    app.finish(7, table, True, 0)
+    assert app.allocated[4] == 2 and not app.exec.holds(4) and app.repairs[-1]["what"] == "dropped"
+
+
+def test_an_entry_at_least_as_good_as_the_defence_settles_it():
+    sc = small("dbta", "static", tasks=6)
+    app = DbtaApp(0, sc, sc.task_list(), (0.0, 0.0), sc.chaos.slot_us, False, bid_override={0: {}})
+    app.allocated[2], app.won_with[2] = 5, Entry(2, 5, 1, 64000)
+    app.initial(1, 0)
+    table = app.merge(app.merge((), (Entry(0, 2, 1, 60000),)), (Entry(2, 7, 1, 63000),))
+    assert app.defences == {2: Entry(2, 5, 1, 64000)} and not app._defending
+    table = app.merge(table, (Entry(2, 6, 2, 64100),))  # a better claim arrived in the round too
+    app.finish(1, table, True, 0)
+    assert app.defences == {} and app.allocated[2] == 6
+
+
+def test_the_summary_counts_rounds_whose_complete_robots_of_one_view_disagree():
+    sc = small("dbta", "static", tasks=6)
+    def rnd(value, view, complete=True):
+        return {"round": 0, "complete": complete, "complete_slot": 3 if complete else None, "off_slot": 20,
+                "value": value, "view": view, "members": [0, 1, 2], "heard": [0, 1, 2]}
+    a, b = [[1, 0, 1, 64000]], [[1, 2, 1, 64100]]
+    def count(*rounds):
+        results = {k: {"rounds": [x], "queue": []} for k, x in enumerate(rounds)}
+        return summary_mod.build(sc, results, transport="inproc", wall_s=0.0, run_id="t", dead=[])["rounds_disagreeing"]
+    assert count(rnd(a, 7), rnd(a, 7), rnd(b, 7, complete=False)) == 0  # the incomplete one may differ
+    assert count(rnd(a, 7), rnd(b, 9)) == 0  # two views (a split fleet) may differ
+    assert count(rnd(a, 7), rnd(a, 7), rnd(b, 7)) == 1
+
+
 @pytest.mark.parametrize("loss, seed", [(0.3, 2), (0.8, 1), (0.8, 2)])
 def test_lossy_channel_views_differ_and_are_repaired_not_hidden(loss, seed):
     # with heavy frame loss some robots end rounds incomplete: they take nothing from those
@@ -267,10 +350,12 @@ def test_lossy_channel_views_differ_and_are_repaired_not_hidden(loss, seed):
     if loss >= 0.8:
         assert incomplete > 0  # the situation the repair is for did arise
     for r in robots:
+        done = {t: s0 for t, s0, _f in r.app.exec.done}
         for rep in r.app.repairs:
-            assert rep["to"] != r.id and rep["what"] in ("dropped", "kept (already under way)")
-            if rep["what"] == "dropped":
-                assert rep["task"] not in [t for t, _s, _f in r.app.exec.done]
+            assert rep["to"] != r.id and rep["what"] in ("dropped", "kept (already under way)", KEPT_DEFENDED)
+            if rep["what"] == "dropped" and rep["task"] in done:
+                # won back later (its entry was the better: defended a round after): done from then
+                assert r.app.allocated[rep["task"]] == r.id and done[rep["task"]] >= rep["at_us"], rep
 
 
 @pytest.mark.parametrize("i, frames", [(2, 1), (3, 2), (4, 2), (5, 3)])

@@ -16,7 +16,7 @@ from analysis import log, replay
 from analysis import summary as summary_mod
 from node.allocapp import AataApp, DbtaApp
 from node.apps import MaxApp
-from node.chaos import Chaos, NotOurs, RoundState
+from node.chaos import HEADER_BYTES, Chaos, NotOurs, RoundState
 from node.launcher import RunOptions, launch
 from node.protocols.membership import Membership, MembershipConfig, view_id
 from node.radio import Outcome, Rx
@@ -94,6 +94,34 @@ def frame_of(sender: int, flags: int, value: int, members: int, n: int = 4) -> b
     st_ = RoundState(round=0, start=0, flags=flags, value=value, joined=True, tx_next=False,
                      members=members, view=view_id(members))
     return c.encode(st_, 0)
+
+
+def test_the_initiator_of_a_smaller_view_bids_before_its_first_frame():
+    # robots 0 and 1 are out of robot 2's view: robot 2 opens the round, its flag goes out in
+    # slot 0, so its bid must be in that frame (it used to bid at its first reception: robots
+    # completed the round without its bid, and those that heard it later held another table)
+    sc = parse(SLEEPERS.format(name="v", seed=3, n=4, layout="line", columns="", interference=45.0, tasks=4,
+                               pattern="static", area=100.0, strategy="dbta", rounds=10, alloc=""), "v.toml")
+    app = DbtaApp(2, sc, sc.task_list(), (40.0, 0.0), sc.chaos.slot_us, False)
+    c = Chaos(2, 4, sc.chaos, app, random.Random(2), sc.membership)
+    c.membership.mask = 0b1100
+    a = c.on_tick(0)
+    assert a.kind == TX and c.st.initiator == 2
+    assert c.st.value and all(e.winner == 2 for e in c.st.value)
+    assert app.decode(a.frame[HEADER_BYTES + c.flags_len:]) == c.st.value
+    # and robot 3, not opening it, bids at its first reception, as Algorithm 1 says
+    app3 = DbtaApp(3, sc, sc.task_list(), (60.0, 0.0), sc.chaos.slot_us, False)
+    c3 = Chaos(3, 4, sc.chaos, app3, random.Random(3), sc.membership)
+    c3.membership.mask = 0b1100
+    assert c3.on_tick(0).kind == LISTEN and c3.st.value == ()
+
+
+def test_line_faults_keep_one_table_per_view():
+    # the scenario whose kills, restart and partition made views' initiators bid late
+    sc = load(SCENARIOS / "line-faults.toml")
+    s = summarise(sc, inproc.run(sc))
+    assert sum(r["nodes_complete"] for r in s["per_round"]) > 0
+    views_agreed(s)
 
 
 def test_a_foreign_frame_brings_flags_not_payload_and_taints_the_round():
@@ -187,7 +215,10 @@ def completions_by_the_living(sc, s) -> None:
 
 
 def views_agreed(s) -> None:
-    """No round claims a membership that some robot completing it did not use."""
+    """No round claims a membership that some robot completing it did not use, and robots that
+    completed a round in one view hold one table."""
+    assert s.get("rounds_disagreeing", 0) == 0, [(r["round"], r["split_views"]) for r in s["per_round"]
+                                                 if r.get("split_views")]
     for row in s["per_round"]:
         used = {k: tuple(v["members"]) for v in row["views"] for k in v["robots"]}
         for v in row["views"]:
