@@ -544,6 +544,14 @@ class DbtaApp(_Allocating):
         table = self.layout.decode(data)
         if len(table) > self.layout.entries_per_frame:
             raise ValueError("more entries than a frame of the layout holds")
+        return self.check_entries(table)
+
+    def check_entries(self, table: Table) -> Table:
+        """The table, if every entry is for a task and a robot of this run (ValueError if not).
+        The layout's fields hold more robots and tasks than a run has: such an entry, from a
+        forged or broken frame, was allocated, and an unknown task crashed the executor."""
+        if any(e.task not in self.by_id or e.winner >= self.scenario.n for e in table):
+            raise ValueError("an entry for a task or a robot this run does not have")
         return table
 
 

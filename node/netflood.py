@@ -353,6 +353,7 @@ class DbtaFlood:
         self.alloc, self.app = alloc, app
         self.capacity = n_nodes * app.i
         self.value: tuple = ()
+        self.bad = 0  # payloads of this period that were not a table of this run
 
     def finished(self, now_us: int) -> bool:
         return self.app.stopped
@@ -361,17 +362,18 @@ class DbtaFlood:
         a = self.app
         a._prefs = a._my_prefs(now_us)
         own, a._placed = self.alloc.place_bids((), a.node, a._prefs, a.i, a.i, a.dynamic)
-        self.value = own
+        self.value, self.bad = own, 0
         return a.layout.encode(own) if own else None
 
     def deliver(self, originator: int, payload: bytes, tick: int) -> None:
         try:
-            table = self.app.layout.decode(payload)
+            table = self.app.check_entries(self.app.layout.decode(payload))
         except ValueError:
+            self.bad += 1
             return
         self.value = self.app._defend(self.alloc.merge(self.value, table, self.capacity))
 
     def finish_round(self, round_no: int, complete: bool, now_us: int) -> dict:
         out = self.app.finish(round_no, self.value, True, now_us)
-        out["heard_all"] = complete
+        out["heard_all"], out["bad_frames"] = complete, self.bad
         return out

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from analysis import log, replay
 from analysis import summary as summary_mod
+from node.alloc import Entry
 from node.allocapp import AataApp, DbtaApp
 from node.apps import MaxApp
 from node.chaos import HEADER_BYTES, Chaos, NotOurs, RoundState
@@ -114,6 +115,27 @@ def test_the_initiator_of_a_smaller_view_bids_before_its_first_frame():
     c3 = Chaos(3, 4, sc.chaos, app3, random.Random(3), sc.membership)
     c3.membership.mask = 0b1100
     assert c3.on_tick(0).kind == LISTEN and c3.st.value == ()
+
+
+@pytest.mark.parametrize("entry", [Entry(999, 2, 1, 65000), Entry(1, 9, 1, 65000)])
+def test_a_frame_with_an_entry_for_a_task_or_robot_the_run_lacks_is_counted_not_merged(entry):
+    # the layout's fields hold far more tasks and robots than a run has: such an entry naming the
+    # receiver used to be allocated to it, and its executor crashed on the unknown task
+    sc = parse(SLEEPERS.format(name="v", seed=3, n=4, layout="line", columns="", interference=45.0, tasks=4,
+                               pattern="static", area=100.0, strategy="dbta", rounds=10, alloc=""), "v.toml")
+    def node(k):
+        app = DbtaApp(k, sc, sc.task_list(), (20.0 * k, 0.0), sc.chaos.slot_us, k == 0, bid_override={k: {}})
+        return Chaos(k, 4, sc.chaos, app, random.Random(k), sc.membership)
+    sender, c = node(0), node(2)
+    sender.on_tick(0)
+    st_ = sender.st
+    forged = sender.encode(RoundState(round=0, start=0, flags=0b0001, value=(entry,), joined=True, tx_next=False,
+                                      members=st_.members, view=st_.view), 0)
+    c.on_tick(0)
+    c.on_reception(0, Outcome(Rx.RX, (0,), forged))
+    assert c.st.bad_frames == 1 and not c.st.heard and c.st.value == ()
+    c.on_reception(0, Outcome(Rx.RX, (0,), sender.encode(st_, 0)))  # the real frame still counts
+    assert c.st.heard and c.st.flags & 1
 
 
 def test_line_faults_keep_one_table_per_view():

@@ -407,3 +407,22 @@ def test_what_a_robot_does_does_not_depend_on_how_far_it_promises(tmp_path, monk
     every_tick, records_every_tick = run()
     assert every_tick == ahead
     assert sum(len(v) for v in ahead[0].values()) > 0 and records_every_tick > 10 * records
+
+
+@pytest.mark.parametrize("entry", [(999, 1, 1, 65000), (1, 9, 1, 65000)])
+def test_asyn_dbta_counts_a_table_for_a_task_or_robot_the_run_lacks_and_drops_it(entry):
+    from node.alloc import Entry
+    from node.allocapp import DbtaApp
+    from node.netflood import DbtaFlood
+    from node.scenario import load
+
+    sc = load("scenarios/line.toml").with_overrides(protocol="netflood", tasks=4)
+    app = DbtaApp(1, sc, sc.task_list(), (20.0, 0.0), sc.chaos.slot_us, False, bid_override={1: {}})
+    flood = DbtaFlood(app, sc.n)
+    flood.own_packet(0, 0)
+    flood.deliver(0, app.layout.encode((Entry(*entry),)), 5)
+    good = Entry(2, 0, 1, 60000)
+    flood.deliver(0, app.layout.encode((good,)), 6)
+    assert flood.value == (good,)
+    out = flood.finish_round(0, True, 10_000)  # (an unknown task given to robot 1 crashed here)
+    assert out["bad_frames"] == 1 and out["allocation"] == {"2": 0}
