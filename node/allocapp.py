@@ -504,6 +504,12 @@ class DbtaApp(_Allocating):
         d = self.defences.get(task)
         return d is not None and d.winner == self.node
 
+    def _repool(self, j: int, r: int) -> None:
+        super()._repool(j, r)
+        # a pending defence of robot j's hold would give a task back to a robot that left
+        for t in [t for t, w in self.defences.items() if w.winner == j]:
+            del self.defences[t]
+
     def _settle_defences(self, table: Table) -> None:
         """A complete round holds the join of everyone's contribution: the defences that were in
         mine are in it (or beaten, or squeezed out by better bids), and so is every entry at

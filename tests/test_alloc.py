@@ -319,6 +319,18 @@ def test_an_entry_at_least_as_good_as_the_defence_settles_it():
     assert app.defences == {} and app.allocated[2] == 6
 
 
+def test_a_pending_defence_of_a_robot_that_left_is_dropped_with_its_tasks():
+    sc = small("dbta", "static", tasks=6)
+    app = DbtaApp(0, sc, sc.task_list(), (0.0, 0.0), sc.chaos.slot_us, False, bid_override={0: {}})
+    app.allocated[2], app.won_with[2] = 5, Entry(2, 5, 1, 64000)
+    app.plans[5] = [(2, 0)]
+    app.initial(1, 0)
+    app.merge(app.merge((), (Entry(0, 2, 1, 60000),)), (Entry(2, 7, 1, 63000),))
+    assert app.defences == {2: Entry(2, 5, 1, 64000)}
+    app._repool(5, 1)  # robot 5 left: task 2 is back in the pool, nobody defends it for 5
+    assert 2 not in app.allocated and app.defences == {}
+
+
 def test_the_summary_counts_rounds_whose_complete_robots_of_one_view_disagree():
     sc = small("dbta", "static", tasks=6)
     def rnd(value, view, complete=True):
