@@ -347,10 +347,10 @@ def build(path: str | Path) -> str:
                         ("tasks allocated / total", f"{s['tasks_allocated']}/{s['tasks_total']}"),
                         ("makespan s", f"{s['makespan_s']:.1f}"),
                         ("convergence s", f"{s['convergence_s']:.2f}" if s["convergence_s"] is not None else "-"),
-                        ("conflicts / unallocated", f"{s['conflicts']} / {s['unallocated']}")]
-        if s.get("rounds_disagreeing"):
-            metrics.insert(7, ("rounds complete with differing tables",
-                               f"{s['rounds_disagreeing']}: robots of one view should agree (a protocol fault)"))
+                        ("conflicts / unallocated", f"{s['conflicts']} / {s['unallocated']}"),
+                        *([("rounds complete with differing tables", f"{s['rounds_disagreeing']}: robots of "
+                                                                     "one view should agree (a protocol fault)")]
+                          if s.get("rounds_disagreeing") else [])]
     states = _robot_states(sc, scan.results)
     data = _data(sc, s, scan, states)
     per_round = "".join(

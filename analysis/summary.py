@@ -128,13 +128,12 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
             "captures": sum(v.get("captures", 0) for v in per.values()),
         }
         if alloc_run:
-            views = {json.dumps(v.get("value")) for v in completed.values()}
-            row["agree"] = bool(completed) and len(views) == 1
             # Chaos's guarantee: robots that complete a round in one view hold one table (two
             # views, a split fleet, may differ). A round that breaks it is a protocol fault
             held: dict[Any, set[str]] = {}
             for v in completed.values():
                 held.setdefault(v.get("view"), set()).add(json.dumps(v.get("value")))
+            row["agree"] = bool(completed) and len(set().union(*held.values())) == 1
             row["split_views"] = sorted((w for w, vals in held.items() if len(vals) > 1), key=str)
             allocated = {}
             for v in per.values():

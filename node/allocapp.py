@@ -453,9 +453,12 @@ class DbtaApp(_Allocating):
         """An entry for a task already allocated in my view competes with the entry it was
         allocated on: the better bid keeps it (the join keeps the better entry). For netflood,
         which has no rounds to complete; Chaos robots defend a round later (:meth:`merge`)."""
-        defence = [self.won_with[e.task] for e in table
-                   if e.task in self.won_with and e != self.won_with[e.task]]
+        defence = self._beaten(table)
         return alloc.merge(table, tuple(defence), self.capacity) if defence else table
+
+    def _beaten(self, table: Table) -> list[Entry]:
+        """The entries known in my view (those tasks were allocated on) that beat the table's."""
+        return [w for e in table if (w := self.won_with.get(e.task)) is not None and alloc.ranks_above(w, e)]
 
     def _note_defences(self, table: Table) -> None:
         """Entries that a better entry I know of (the one a task was allocated on in my view)
@@ -466,10 +469,8 @@ class DbtaApp(_Allocating):
         complete the round without ever seeing an entry I add later. Adding it anyway let two
         sets of robots complete one round with different tables (a re-announced task that
         another robot held: each set allocated it to a different robot, and both did it)."""
-        for e in table:
-            w = self.won_with.get(e.task)
-            if w is not None and w != e and alloc.ranks_above(w, e):
-                self.defences[e.task] = w
+        for w in self._beaten(table):
+            self.defences[w.task] = w
 
     def merge(self, local: Table, received: Table) -> Table:
         table = alloc.merge(local, received, self.capacity)
@@ -484,8 +485,9 @@ class DbtaApp(_Allocating):
         allocation = alloc.allocate(table, self.rule, self.max_priority)
         empty = not table and now_us >= self.last_arrival_us
         if complete:
-            self._settle_defences(table)
-            self.apply(allocation, now_us, {e.task: e for e in table}, r)
+            entries = {e.task: e for e in table}
+            self._settle_defences(entries)
+            self.apply(allocation, now_us, entries, r)
             for w in self._defending:  # my defences of my own tasks that did not win them back
                 owner = self.allocated.get(w.task)
                 if w.winner == self.node and owner not in (None, self.node) and self.exec.holds(w.task):
@@ -510,13 +512,12 @@ class DbtaApp(_Allocating):
         for t in [t for t, w in self.defences.items() if w.winner == j]:
             del self.defences[t]
 
-    def _settle_defences(self, table: Table) -> None:
-        """A complete round holds the join of everyone's contribution: the defences that were in
-        mine are in it (or beaten, or squeezed out by better bids), and so is every entry at
-        least as good as a defence I noted."""
+    def _settle_defences(self, got: dict[int, Entry]) -> None:
+        """A complete round (``got``: its table by task) holds the join of everyone's
+        contribution: the defences that were in mine are in it (or beaten, or squeezed out by
+        better bids), and so is every entry at least as good as a defence I noted."""
         for w in self._defending:
             self.defences.pop(w.task, None)
-        got = {e.task: e for e in table}
         for t, w in list(self.defences.items()):
             if t in got and not alloc.ranks_above(w, got[t]):
                 del self.defences[t]
