@@ -9,7 +9,9 @@ incomplete for some robots (collisions), so where the robots' views differ.
 
 ``--lossy`` runs instead the paper's static setup (25 robots, 140 tasks, seeds 1-3) with 10, 30
 and 50 % of frames lost; ``--dynamic`` its continuous and spiking patterns (seeds 1-3): a row
-per run, or the means per strategy.
+per run, or the means per strategy. ``--frames`` runs packets of several frames (the 2-entry
+``2x103`` layout, 25 robots, 40 tasks, static and continuous, seeds 1-3) with 0, 10 and 30 % of
+frames lost, for the strategies given (``dbta3,dbta5`` if none): a row per run.
 """
 
 from __future__ import annotations
@@ -54,13 +56,38 @@ def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0) -> dict:
     return one(strategy, pattern, seed, 140, loss=loss)
 
 
+FRAMES = ("rounds_disagreeing", "conflicts", "tasks_lost", "unallocated", "tasks_completed", "makespan_s",
+          "convergence_s", "radio_on_s")
+
+
+def frames(strategy: str, pattern: str, seed: int, loss: float) -> dict:
+    """A run of the paper's setup with 40 tasks on the 2-entry layout (DBTA_3..5: 2-3 frames a slot)."""
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=40, seed=seed)
+    sc = replace(sc, allocation=replace(sc.allocation, layout="2x103"), radio=replace(sc.radio, loss_prob=loss))
+    s = launch(sc, RunOptions(transport="inproc", record=False))
+    return {k: round(s[k], 1) if isinstance(s[k], float) else s[k] for k in FRAMES}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m analysis.agreement_study", description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", type=count(1, 100_000), default=150)
     ap.add_argument("--strategies", default="dbta,rdbta")
     ap.add_argument("--lossy", action="store_true", help="the 25-robot static setup with frames lost")
     ap.add_argument("--dynamic", action="store_true", help="the 25-robot continuous and spiking patterns")
+    ap.add_argument("--frames", action="store_true", help="packets of several frames (2x103), 0-30 %% loss")
     args = ap.parse_args(argv)
+    if args.frames:
+        strategies = args.strategies if args.strategies != ap.get_default("strategies") else "dbta3,dbta5"
+        for strategy in strategies.split(","):
+            for loss in (0.0, 0.1, 0.3):
+                for pattern in ("static", "continuous"):
+                    for seed in (1, 2, 3):
+                        print(f"{strategy} loss {loss} {pattern} seed {seed}: {frames(strategy, pattern, seed, loss)}",
+                              flush=True)
+        return 0
     if args.lossy:
         for loss in (0.1, 0.3, 0.5):
             for strategy in args.strategies.split(","):

@@ -17,6 +17,10 @@ Rules, from the original code (olafland/chaos ``chaos.c``; iot-chalmers/a2-synch
 - A packet larger than one frame (``frames_per_slot`` > 1) is sent as that many frames in
   consecutive ticks of one slot; each frame carries the flags and one chunk and is merged as it
   arrives; the decisions above are taken once per slot. That is the cost of a big aggregate.
+  The flags say whose contributions are in the whole packet, so a packet's flags count, and its
+  value merges, only once every chunk of it has been heard (chunks with the same flags, from
+  any slots and senders of the round, are chunks of one packet); a node that has heard only
+  parts of packets does not join.
 
 Membership (:mod:`node.protocols.membership`): a round waits for the members of the robot's
 *view*, not for every robot. Frames carry the view's id; frames of another view are foreign:
@@ -104,6 +108,9 @@ class RoundState:
     foreign: int = 0  # frames of another view heard
     rx_foreign: list = field(default_factory=list)  # flags of foreign frames heard this slot
     slot_tainted: bool = False
+    seen: int = 0  # flags of every packet heard, whole or in part (who is alive)
+    parts: dict = field(default_factory=dict)  # (flags, tainted) -> {chunk: value}: packets heard in part
+    slot_whole: bool = False  # a whole packet was merged in this slot
 
 
 class Chaos:
@@ -191,19 +198,20 @@ class Chaos:
     def _finish(self, tick: int, why: str) -> None:
         st = self.st
         st.off_slot = (tick - st.start) // self.fps
+        heard = st.flags | st.seen  # who is alive: the flags of packets heard in part too
         result = {
             "round": st.round, "complete": st.complete, "complete_slot": st.complete_slot,
             "off_slot": st.off_slot, "off_tick": tick - st.start, "flags_set": bin(st.flags).count("1"),
             "value": st.value, "bad_frames": st.bad_frames,
             "members": members_of(st.members), "view": st.view, "initiator": st.initiator,
-            "heard": members_of(st.flags), "tainted": st.tainted, "foreign": st.foreign,
+            "heard": members_of(heard), "tainted": st.tainted, "foreign": st.foreign,
         }
         ended = getattr(self.app, "on_round_end", None)
         if ended is not None:
-            ended(st.round, st.flags, st.members, st.complete, st.tainted)
+            ended(st.round, heard, st.members, st.complete, st.tainted)
         before = self.membership.mask
         partial = getattr(self.app, "partial_round", None)
-        after = self.membership.end_round(st.flags, st.heard, st.complete, st.tainted,
+        after = self.membership.end_round(heard, st.heard, st.complete, st.tainted,
                                           partial=partial is not None and partial(st.round))
         if after != before:
             result["next_members"] = members_of(after)
@@ -233,6 +241,9 @@ class Chaos:
                 union = got[j][1] if union is None else self.join(union, got[j][1])
             behind = union != st.value
         st.rx_chunks = {}
+        if self.fps > 1 and not st.joined and not st.slot_whole and not foreign:
+            return  # only parts of packets: a node joins (and bids) on a whole packet
+        st.slot_whole = False
         st.joined = True
         st.timeout_at = None  # a good reception cancels the timeout
         if st.complete or flags_differ or learned or behind:
@@ -277,6 +288,32 @@ class Chaos:
             return Action(TX, st.frames[chunk])
         return _LISTEN
 
+    def _assemble(self, st: RoundState, rf: int, rv: Any, chunk: int, tainted: bool) -> Any:
+        """A packet of several frames: the whole packet of flags ``rf`` once every chunk of it has
+        been heard (in any slots, from any senders), else None.
+
+        A frame's flags say whose contributions are in the sender's whole packet, and one chunk
+        holds only a part of them. Counted from one chunk, a robot completed rounds without the
+        entries of the chunks it lost, and robots that completed one round held different tables
+        (DBTA_3..5 on the 2-entry layout under frame loss). So flags count, and values merge,
+        only for a whole packet. The packets of one round with the same flags are the same
+        packet: a value merges only whole packets, and each robot's own contribution is fixed
+        before its first frame, so a value is the merge of the contributions its flags name.
+        (A tainted packet may name robots whose contributions it lacks: its chunks are kept apart.)"""
+        st.seen |= rf
+        if not tainted and rf | st.flags == st.flags:
+            return None  # nothing in it I do not hold
+        parts = st.parts.setdefault((rf, tainted), {})
+        parts[chunk] = rv
+        if len(parts) < self.fps:
+            return None
+        del st.parts[(rf, tainted)]
+        whole = parts[0]
+        for j in range(1, self.fps):
+            whole = self.join(whole, parts[j])
+        st.slot_whole = True
+        return whole
+
     def on_reception(self, tick: int, out: Outcome) -> None:
         st = self.st
         if st is None or st.off_slot is not None or out.kind != Rx.RX:
@@ -287,15 +324,20 @@ class Chaos:
             return
         rf, rv, chunk, foreign, tainted = got
         st.heard = True
-        st.flags |= rf
         if foreign:  # another view: its flags say who is alive, its payload is not ours
+            st.flags |= rf
             st.foreign += 1
             st.tainted = True
             st.rx_foreign.append(rf)
             return
         st.rx_chunks[chunk] = (rf, rv)
         st.tainted = st.tainted or tainted
+        if self.fps > 1:
+            rv = self._assemble(st, rf, rv, chunk, tainted)
+            if rv is None:
+                return
         st.value = self.app.merge(st.value, rv)
+        st.flags |= rf
         if not st.complete and not st.tainted and st.flags & st.members == st.members:
             st.complete, st.complete_slot = True, (tick - st.start) // self.fps
             self._event(tick, "complete", slot=st.complete_slot)

@@ -284,6 +284,93 @@ def test_the_node_completing_last_by_its_own_merge_completes():
     assert c.on_tick(1).kind == TX
 
 
+
+class _SetApp:
+    """A union of the robots' contributions, sent as two frames a slot: chunk j holds the
+    contributors k with k % 2 == j (each a byte)."""
+    app_id = 9
+    frames_per_slot = 2
+
+    def __init__(self, node: int):
+        self.node = node
+
+    def initial(self, round_no: int, now_us: int = 0) -> frozenset:
+        return frozenset({self.node})
+
+    def merge(self, local: frozenset, received: frozenset) -> frozenset:
+        return local | received
+
+    def encode(self, value: frozenset) -> bytes:
+        return bytes(sorted(value))
+
+    def encode_chunk(self, value: frozenset, chunk: int, frames: int) -> bytes:
+        return bytes(sorted(k for k in value if k % frames == chunk))
+
+    def decode(self, data: bytes) -> frozenset:
+        return frozenset(data)
+
+
+def _two_frame_packet(sender: int, flags: int, value: frozenset, n: int) -> list[bytes]:
+    other = Chaos(sender, n, CFG, _SetApp(sender), random.Random(0))
+    full = (1 << n) - 1
+    st = RoundState(round=0, start=0, flags=flags, value=value, joined=True, tx_next=False, members=full,
+                    view=view_id(full))
+    return [other.encode(st, 0, j) for j in range(2)]
+
+
+def test_a_packet_of_several_frames_counts_only_once_every_frame_of_it_was_heard():
+    # node 1 of 2 hears only the second frame of the initiator's packet: its flags say node 0's
+    # contribution is in the packet, but it is in the first frame. Counted from that frame,
+    # node 1 completed the round without it (and DBTA robots completed rounds with different tables)
+    first, second = _two_frame_packet(0, 0b01, frozenset({0}), 2)
+
+    def node1_hearing_only_the_second_frame() -> Chaos:
+        c = Chaos(1, 2, CFG, _SetApp(1), random.Random(1))
+        assert c.on_tick(0).kind == LISTEN
+        c.on_reception(0, Outcome(Rx.LOST))
+        assert c.on_tick(1).kind == LISTEN
+        c.on_reception(1, rx(second, sender=0))
+        return c
+
+    c = node1_hearing_only_the_second_frame()
+    assert not c.st.complete and c.st.flags == 0b10 and c.st.value == frozenset({1})
+    # a part of a packet does not make a node join: it has nothing to send but its own
+    # contribution, whose bids (DBTA) it places at its first whole packet
+    assert c.on_tick(2).kind == LISTEN and not c.st.joined
+    # the first frame in a later slot (its second lost): the packet is whole now
+    c.on_reception(2, rx(first, sender=0))
+    assert c.st.complete and c.st.complete_slot == 1 and c.st.value == frozenset({0, 1})
+    assert c.on_tick(3).kind == LISTEN
+    c.on_reception(3, Outcome(Rx.LOST))
+    assert c.on_tick(4).kind == TX  # joined, complete: the final flood
+    # who was heard still counts the part of a packet (the membership's evidence of life)
+    c = node1_hearing_only_the_second_frame()
+    t = 2
+    while not c.results:
+        if c.on_tick(t).kind == LISTEN:
+            c.on_reception(t, SILENT)
+        t += 1
+    assert c.results[0]["heard"] == [0, 1] and c.results[0]["flags_set"] == 1 and not c.results[0]["complete"]
+
+
+def test_frames_with_different_flags_are_parts_of_different_packets():
+    # chunks from two senders (captures in consecutive ticks): neither packet arrived whole
+    c = Chaos(2, 3, CFG, _SetApp(2), random.Random(1))
+    a, a2 = _two_frame_packet(0, 0b001, frozenset({0}), 3)
+    b1, b = _two_frame_packet(1, 0b011, frozenset({0, 1}), 3)
+    assert c.on_tick(0).kind == LISTEN
+    c.on_reception(0, rx(a, sender=0))
+    assert c.on_tick(1).kind == LISTEN
+    c.on_reception(1, rx(b, sender=1))
+    assert c.st.flags == 0b100 and not c.st.complete and c.st.value == frozenset({2})
+    # the other halves, from anyone and in any slot, make each packet whole
+    assert c.on_tick(2).kind == LISTEN
+    c.on_reception(2, rx(b1, sender=0))
+    assert c.st.flags == 0b111 and c.st.complete and c.st.value == frozenset({0, 1, 2})
+    c.on_tick(3)
+    c.on_reception(3, rx(a2, sender=0))  # nothing new: a packet of flags it holds
+    assert c.st.flags == 0b111 and c.st.value == frozenset({0, 1, 2})
+
 # --- hard cap -----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("max_slots", [2, 20, 127])
