@@ -645,7 +645,8 @@ class RdbtaApp(DbtaApp):
     plan is known to every member: each robot then reorders only its own tasks, alone.
 
     Not refined while tasks keep arriving every round (no round comes back empty): robots then
-    wait. A refinement every K rounds during arrivals was tried and dropped: a robot that
+    wait. If the allocation ends (``max_rounds``) with wins not yet refined, each robot does its
+    own wins alone, reordered as after a heal (they were left undone). A refinement every K rounds during arrivals was tried and dropped: a robot that
     completed such a round while others did not refined alone, on owners the others did not
     yet hold (measured: tasks done twice or never on 3 of 150 small fleets, against DBTA's 1),
     for 2.5-4 % of makespan on the paper's dynamic patterns."""
@@ -664,8 +665,20 @@ class RdbtaApp(DbtaApp):
 
     def finish(self, r: int, table: Table, complete: bool, now_us: int) -> dict:
         out = super().finish(r, table, complete, now_us)
-        if not complete:
-            return out
+        if complete:
+            self._refine_after(r, table, now_us, out)
+        if self._since and r >= self.scenario.chaos.rounds - 1:
+            # the allocation ends before a round came back empty (tasks arrived until the last
+            # round, or no such round completed here): nobody refines any more. Waiting, as
+            # before, left the robot's wins undone (80 tasks arriving through 20 rounds, 9
+            # robots: none done); it does them alone, as after a heal
+            mine = [t for t, _s, _f in self.exec.done if self.allocated.get(t) == self.node]  # DBTA's order
+            self._reorder(mine + sorted(t for t, j in self.allocated.items() if j == self.node and t not in mine),
+                          now_us, r)
+            self._since = False
+        return out
+
+    def _refine_after(self, r: int, table: Table, now_us: int, out: dict) -> None:
         me = self.node
         for t, _s, _f in list(self.route.done):  # repairs: a task of mine another claim won
             if self.allocated.get(t) != me:
@@ -680,7 +693,6 @@ class RdbtaApp(DbtaApp):
             out["allocation"] = {str(t): w for t, w in sorted({**{int(t): w for t, w in out["allocation"].items()},
                                                                 **moved}.items())}
             out["refined"] = self.refinements[-1]
-        return out
 
     def on_view(self, r: int, members: int, now_us: int) -> None:
         if self._begin_life(r):

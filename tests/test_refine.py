@@ -94,6 +94,22 @@ def test_rdbta_allocates_every_task_exactly_once_on_a_perfect_channel(robots, ta
     assert sorted(t for q in s["queues"].values() for t in q) == list(range(tasks))
 
 
+
+def test_rdbta_does_its_wins_when_the_allocation_ends_before_a_refinement():
+    # tasks arrive until the last round (4 every 2 s for 20 rounds): no round comes back empty,
+    # so nobody refines. The robots waited for a refinement, and none of the 74 allocated tasks
+    # was done; now each robot does its own wins at the end, in the best order it finds alone
+    sc = load("scenarios/paper-continuous.toml").with_overrides(strategy="rdbta", tasks=80, robots=9, seed=3)
+    sc = replace(sc, allocation=replace(sc.allocation, max_rounds=20, refine_iterations=10),
+                 chaos=replace(sc.chaos, rounds=20))
+    s = launch(sc, RunOptions(transport="inproc", record=False))
+    ref = launch(replace(sc, allocation=replace(sc.allocation, strategy="dbta")),
+                 RunOptions(transport="inproc", record=False))
+    assert s["tasks_allocated"] == ref["tasks_allocated"] > 60  # DBTA's allocation: most, not all, arrived in time
+    assert s["tasks_completed"] == s["tasks_allocated"]
+    assert s["conflicts"] == 0 and s["duplicated_tasks"] == 0
+    assert sorted(t for q in s["queues"].values() for t in q) == sorted(t for q in ref["queues"].values() for t in q)
+
 def test_rdbta_refines_dbta_routes_toward_the_optimum_and_replays(tmp_path):
     sc = load("scenarios/paper-static.toml").with_overrides(robots=9, tasks=40, seed=3)
     r = launch(sc.with_overrides(strategy="rdbta"), RunOptions(out=tmp_path / "r", transport="inproc"))
