@@ -1,0 +1,161 @@
+"""Random scenario files, run in process: crashes and broken promises.
+
+``python -m analysis.scenario_fuzz [--cases 400] [--first 0] [--perfect] [--keep DIR]`` writes
+one random scenario file per case (1-12 robots on a grid, a line or explicit positions; UDG or
+log-distance radios, shadowing, frame loss, moving radios; Chaos with every strategy and plain
+Chaos, or netflood; odd Chaos parameters, membership settings, kills, restarts and partitions),
+loads it as ``mrta run`` would and runs it in process. It reports:
+
+- a case whose file the loader refuses (``ScenarioError``) is skipped and counted: that is
+  the loader's job, and its message names the field;
+- any other exception: a crash, with its traceback;
+- an allocation run over Chaos whose ``rounds_disagreeing`` is not 0: robots that completed a
+  round in one view held different tables, which Chaos promises cannot happen;
+- with ``--perfect`` (no loss, no shadowing, UDG, fixed radios, no faults), every case with
+  tasks done twice, lost or left unallocated, for a person to look at: on a perfect channel
+  they come only from rounds that complete at some robots and not at others.
+
+Case ``i`` is the same file on every machine (its generator is seeded with ``i``). Found with
+it on 2026-12-23: the multi-frame packet fault (docs/membership.md, "One view, one table") and
+RDBTA robots that never set out when the allocation ended first (docs/findings.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import tempfile
+import traceback
+from pathlib import Path
+
+from .studies import count
+
+STRATEGIES = ("dbta", "dbta", "ibta", "aata", "pdbta", "rdbta", "none")
+
+
+def scenario_text(i: int, perfect: bool = False) -> str:
+    """The TOML of case ``i``."""
+    rng = random.Random(i)
+    n = rng.choice([1, 2, 2, 3, 4, 5, 6, 7, 9, 12])
+    proto = "netflood" if rng.random() < 1 / 6 else "chaos"
+    strategy = rng.choice(STRATEGIES) if proto == "chaos" else "dbta"
+    layout = rng.choice(["grid", "line", "explicit"])
+    out = ["[scenario]", 'name = "fuzz"', f"seed = {rng.randint(0, 2**32)}", f'protocol = "{proto}"',
+           "[robots]", f"count = {n}", f'layout = "{layout}"']
+    if layout == "explicit":
+        out.append(f"positions_m = {json.dumps([[round(rng.uniform(0, 80), 1), round(rng.uniform(0, 80), 1)] for _ in range(n)])}")
+    else:
+        out.append(f"spacing_m = {rng.choice([5.0, 15.0, 20.0, 24.0, 30.0])}")
+        if layout == "grid" and rng.random() < 0.5:
+            out.append(f"columns = {rng.randint(1, n)}")
+        if rng.random() < 0.3:
+            out.append(f"jitter_m = {rng.choice([1.0, 5.0])}")
+    model = "udg" if perfect else rng.choice(["udg", "udg", "logdistance"])
+    reach = rng.choice([15.0, 25.0, 40.0])
+    out += ["[radio]", f'model = "{model}"', f"range_m = {reach}",
+            f"interference_range_m = {reach * rng.choice([1.0, 1.4, 2.0])}"]
+    if model == "logdistance" and rng.random() < 0.5:
+        out.append(f"shadowing_sigma_db = {rng.choice([2.0, 6.0])}")
+    if not perfect and rng.random() < 0.3:
+        out.append(f"loss_prob = {rng.choice([0.05, 0.2, 0.5])}")
+    if not perfect and proto == "chaos" and rng.random() < 0.15:
+        out.append('mobility = "follow"')
+    if proto == "chaos":
+        out += ["[chaos]", "slot_us = 4500", f"max_slots = {rng.choice([20, 60, 127])}"]
+        if strategy == "none":
+            out.append(f"rounds = {rng.randint(1, 12)}")
+        if rng.random() < 0.3:
+            out.append(f"n_tx_complete = {rng.choice([1, 2, 5, 9])}")
+        if rng.random() < 0.3:
+            lo = rng.randint(1, 5)
+            out += [f"timeout_min_slots = {lo}", f"timeout_max_slots = {lo + rng.randint(0, 6)}"]
+        if rng.random() < 0.3:
+            out.append(f"initiator = {rng.randrange(n)}")
+    if strategy != "none":
+        out += ["[tasks]", f"count = {rng.choice([1, 2, 3, 8, 20])}",
+                f'pattern = "{rng.choice(["static", "continuous", "spiking"])}"', "area_m = [200.0, 200.0]"]
+        if rng.random() < 0.3:
+            out.append(f"per_interval = {rng.randint(1, 4)}")
+        out += ["[allocation]", f'strategy = "{strategy}"', f"max_rounds = {rng.choice([8, 25, 60])}"]
+        if strategy in ("dbta", "pdbta", "rdbta"):
+            out.append(f"bids = {rng.randint(1, 5)}")
+            if rng.random() < 0.3:
+                out.append(f"initiator_bids = {rng.randint(1, 5)}")
+            if rng.random() < 0.3:
+                out.append('rule = "all_wins"')
+        if rng.random() < 0.3:
+            out.append(f'layout = "{rng.choice(["20x13", "2x103"])}"')
+        if rng.random() < 0.3:
+            out.append(f"repool_rounds = {rng.randint(1, 4)}")
+    if proto == "chaos" and rng.random() < 0.5:
+        out += ["[membership]", f"enabled = {'true' if rng.random() < 0.85 else 'false'}",
+                f"watch_every_rounds = {rng.choice([0, 3, 10])}"]
+        if rng.random() < 0.4:
+            out += [f"suspect_rounds = {rng.randint(1, 3)}", f"isolation_rounds = {rng.randint(1, 4)}"]
+    if not perfect and proto == "chaos" and n >= 2 and rng.random() < 0.5:
+        k, at = rng.randrange(n), rng.randint(0, 5)
+        if rng.random() < 0.7:
+            out += ["[[faults]]", 'kind = "kill"', f"robot = {k}", f"at_round = {at}"]
+            if rng.random() < 0.6:
+                out += ["[[faults]]", 'kind = "restart"', f"robot = {k}", f"at_round = {at + rng.randint(1, 6)}"]
+        if rng.random() < 0.4 and n >= 3:
+            ids = list(range(n))
+            rng.shuffle(ids)
+            cut = rng.randint(1, n - 1)
+            out += ["[[faults]]", 'kind = "partition"', f"groups = [{sorted(ids[:cut])}, {sorted(ids[cut:])}]",
+                    f"from_round = {rng.randint(0, 4)}"]
+            if rng.random() < 0.7:
+                out.append(f"to_round = {rng.randint(5, 12)}")
+    return "\n".join(out) + "\n"
+
+
+def check(i: int, folder: Path, perfect: bool = False) -> tuple[str, str]:
+    """(outcome, detail) of case ``i``: "refused", "crash", "disagree", "suspect" or "ok"."""
+    from node.launcher import RunOptions, launch
+    from node.scenario import ScenarioError, load
+
+    path = folder / f"case{i}.toml"
+    path.write_text(scenario_text(i, perfect))
+    try:
+        sc = load(str(path))
+    except ScenarioError as e:
+        return "refused", str(e)
+    try:
+        s = launch(sc, RunOptions(transport="inproc", record=False))
+    except Exception:  # noqa: BLE001 - any crash is the finding
+        return "crash", traceback.format_exc()
+    if sc.allocation.strategy == "none" or sc.protocol != "chaos":
+        return "ok", ""
+    if s.get("rounds_disagreeing"):
+        return "disagree", f"rounds_disagreeing={s['rounds_disagreeing']} strategy={sc.allocation.strategy}"
+    bad = {k: s[k] for k in ("duplicated_tasks", "tasks_lost", "unallocated") if s.get(k)}
+    if perfect and bad:
+        return "suspect", f"{bad} strategy={sc.allocation.strategy}"
+    return "ok", ""
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.scenario_fuzz", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", type=count(1, 1_000_000), default=400)
+    ap.add_argument("--first", type=count(0, 10**9), default=0, help="the first case number")
+    ap.add_argument("--perfect", action="store_true", help="perfect channels, no faults: list lost or doubled tasks")
+    ap.add_argument("--keep", type=Path, help="write the case files here (default: a temporary folder)")
+    args = ap.parse_args(argv)
+    tally: dict[str, int] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.keep or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        for i in range(args.first, args.first + args.cases):
+            what, detail = check(i, folder, args.perfect)
+            tally[what] = tally.get(what, 0) + 1
+            if what not in ("ok", "refused"):
+                print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
+    print(", ".join(f"{k} {v}" for k, v in sorted(tally.items())))
+    return 1 if tally.get("crash") or tally.get("disagree") else 0
+
+
+if __name__ == "__main__":
+    from .studies import run as run_study
+
+    run_study(main)

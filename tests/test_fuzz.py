@@ -1,0 +1,47 @@
+"""Random scenario files (analysis.scenario_fuzz): none crashes a run, and no allocation run has
+robots of one view complete a round with different tables. The study runs hundreds; these are
+its first cases, so that a change that breaks either shows here."""
+
+from __future__ import annotations
+
+import pytest
+
+from analysis import scenario_fuzz
+from node.scenario import load
+
+
+@pytest.mark.parametrize("i", range(24))
+def test_a_random_scenario_runs_and_keeps_one_table_per_view(i, tmp_path):
+    what, detail = scenario_fuzz.check(i, tmp_path)
+    assert what in ("ok", "refused"), detail
+
+
+def test_the_cases_cover_what_they_claim(tmp_path):
+    seen = {"protocol": set(), "strategy": set(), "faults": 0, "loss": 0, "mobile": 0, "refused": 0}
+    for i in range(120):
+        (tmp_path / "c.toml").write_text(scenario_fuzz.scenario_text(i))
+        try:
+            sc = load(str(tmp_path / "c.toml"))
+        except Exception:  # noqa: BLE001 - refusals are counted, not hidden
+            seen["refused"] += 1
+            continue
+        seen["protocol"].add(sc.protocol)
+        seen["strategy"].add(sc.allocation.kind)
+        seen["faults"] += bool(sc.faults)
+        seen["loss"] += sc.radio.loss_prob > 0
+        seen["mobile"] += sc.radio.mobility == "follow"
+    assert seen["protocol"] == {"chaos", "netflood"}
+    assert {"dbta", "ibta", "aata", "pdbta", "rdbta"} <= seen["strategy"]
+    assert min(seen["faults"], seen["loss"], seen["mobile"]) > 0
+    assert seen["refused"] < 30  # most files are valid: the study runs what it generates
+
+
+def test_perfect_cases_have_no_loss_faults_or_moving_radios(tmp_path):
+    for i in range(60):
+        (tmp_path / "c.toml").write_text(scenario_fuzz.scenario_text(i, perfect=True))
+        try:
+            sc = load(str(tmp_path / "c.toml"))
+        except Exception:  # noqa: BLE001
+            continue
+        assert sc.radio.loss_prob == 0 and not sc.faults and sc.radio.mobility != "follow"
+        assert sc.radio.model == "udg"
