@@ -11,9 +11,10 @@ loads it as ``mrta run`` would and runs it in process. It reports:
 - any other exception: a crash, with its traceback;
 - an allocation run over Chaos whose ``rounds_disagreeing`` is not 0: robots that completed a
   round in one view held different tables, which Chaos promises cannot happen;
-- with ``--perfect`` (no loss, no shadowing, UDG, fixed radios, no faults), every case with
-  tasks done twice, lost or left unallocated, for a person to look at: on a perfect channel
-  they come only from rounds that complete at some robots and not at others.
+- with ``--perfect`` (no loss, no shadowing, UDG, fixed radios, no faults, 60 rounds of 127
+  slots, Chaos's own timeouts; fleets whose radios do not form one network are skipped), every case with tasks done twice, lost
+  or left unallocated, for a person to look at: on a perfect channel they come from rounds
+  that complete at some robots and not at others.
 
 Case ``i`` is the same file on every machine (its generator is seeded with ``i``). Found with
 it on 2026-12-23: the multi-frame packet fault (docs/membership.md, "One view, one table") and
@@ -62,14 +63,16 @@ def scenario_text(i: int, perfect: bool = False) -> str:
     if not perfect and proto == "chaos" and rng.random() < 0.15:
         out.append('mobility = "follow"')
     if proto == "chaos":
-        out += ["[chaos]", "slot_us = 4500", f"max_slots = {rng.choice([20, 60, 127])}"]
+        slots = rng.choice([20, 60, 127])
+        out += ["[chaos]", "slot_us = 4500", f"max_slots = {127 if perfect else slots}"]
         if strategy == "none":
             out.append(f"rounds = {rng.randint(1, 12)}")
         if rng.random() < 0.3:
             out.append(f"n_tx_complete = {rng.choice([1, 2, 5, 9])}")
         if rng.random() < 0.3:
-            lo = rng.randint(1, 5)
-            out += [f"timeout_min_slots = {lo}", f"timeout_max_slots = {lo + rng.randint(0, 6)}"]
+            lo, more = rng.randint(1, 5), rng.randint(0, 6)
+            if not perfect:  # (a fixed timeout keeps symmetric neighbours colliding for good)
+                out += [f"timeout_min_slots = {lo}", f"timeout_max_slots = {lo + more}"]
         if rng.random() < 0.3:
             out.append(f"initiator = {rng.randrange(n)}")
     if strategy != "none":
@@ -77,7 +80,8 @@ def scenario_text(i: int, perfect: bool = False) -> str:
                 f'pattern = "{rng.choice(["static", "continuous", "spiking"])}"', "area_m = [200.0, 200.0]"]
         if rng.random() < 0.3:
             out.append(f"per_interval = {rng.randint(1, 4)}")
-        out += ["[allocation]", f'strategy = "{strategy}"', f"max_rounds = {rng.choice([8, 25, 60])}"]
+        rounds = rng.choice([8, 25, 60])
+        out += ["[allocation]", f'strategy = "{strategy}"', f"max_rounds = {60 if perfect else rounds}"]
         if strategy in ("dbta", "pdbta", "rdbta"):
             out.append(f"bids = {rng.randint(1, 5)}")
             if rng.random() < 0.3:
@@ -110,8 +114,23 @@ def scenario_text(i: int, perfect: bool = False) -> str:
     return "\n".join(out) + "\n"
 
 
+def connected(sc) -> bool:
+    """Whether the robots' radios (within ``range_m`` of each other) form one network."""
+    pos = sc.positions()
+    reach = sc.radio.range_m
+    seen, todo = {0}, [0]
+    while todo:
+        a = todo.pop()
+        for b in range(sc.n):
+            if b not in seen and (pos[a][0] - pos[b][0]) ** 2 + (pos[a][1] - pos[b][1]) ** 2 <= reach ** 2:
+                seen.add(b)
+                todo.append(b)
+    return len(seen) == sc.n
+
+
 def check(i: int, folder: Path, perfect: bool = False) -> tuple[str, str]:
-    """(outcome, detail) of case ``i``: "refused", "crash", "disagree", "suspect" or "ok"."""
+    """(outcome, detail) of case ``i``: "refused", "crash", "disagree", "split" (``perfect``: not
+    one network), "suspect" or "ok"."""
     from node.launcher import RunOptions, launch
     from node.scenario import ScenarioError, load
 
@@ -127,6 +146,8 @@ def check(i: int, folder: Path, perfect: bool = False) -> tuple[str, str]:
         return "crash", traceback.format_exc()
     if sc.allocation.strategy == "none" or sc.protocol != "chaos":
         return "ok", ""
+    if perfect and not connected(sc):
+        return "split", "the radios do not form one network: each part allocates every task"
     if s.get("rounds_disagreeing"):
         return "disagree", f"rounds_disagreeing={s['rounds_disagreeing']} strategy={sc.allocation.strategy}"
     bad = {k: s[k] for k in ("duplicated_tasks", "tasks_lost", "unallocated") if s.get(k)}
@@ -149,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.first, args.first + args.cases):
             what, detail = check(i, folder, args.perfect)
             tally[what] = tally.get(what, 0) + 1
-            if what not in ("ok", "refused"):
+            if what not in ("ok", "refused", "split"):
                 print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
     print(", ".join(f"{k} {v}" for k, v in sorted(tally.items())))
     return 1 if tally.get("crash") or tally.get("disagree") else 0

@@ -4,6 +4,8 @@ its first cases, so that a change that breaks either shows here."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from analysis import scenario_fuzz
@@ -45,3 +47,14 @@ def test_perfect_cases_have_no_loss_faults_or_moving_radios(tmp_path):
             continue
         assert sc.radio.loss_prob == 0 and not sc.faults and sc.radio.mobility != "follow"
         assert sc.radio.model == "udg"
+        if sc.protocol == "chaos":
+            assert sc.chaos.max_slots == 127 and (sc.chaos.timeout_min_slots, sc.chaos.timeout_max_slots) == (3, 7)
+            if sc.allocation.strategy != "none":
+                assert sc.allocation.max_rounds == 60
+
+
+def test_a_fleet_whose_radios_do_not_reach_each_other_is_not_one_network():
+    base = load("scenarios/line.toml")
+    assert scenario_fuzz.connected(base)
+    assert not scenario_fuzz.connected(replace(base, radio=replace(base.radio, range_m=base.robots.spacing_m / 2,
+                                                                   interference_range_m=base.robots.spacing_m / 2)))
