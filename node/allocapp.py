@@ -646,10 +646,11 @@ class RdbtaApp(DbtaApp):
 
     Not refined while tasks keep arriving every round (no round comes back empty): robots then
     wait. If the allocation ends (``max_rounds``) with wins not yet refined, each robot does its
-    own wins alone, reordered as after a heal (they were left undone). A refinement every K rounds during arrivals was tried and dropped: a robot that
-    completed such a round while others did not refined alone, on owners the others did not
-    yet hold (measured: tasks done twice or never on 3 of 150 small fleets, against DBTA's 1),
-    for 2.5-4 % of makespan on the paper's dynamic patterns."""
+    own wins alone, reordered as after a heal (they were left undone). A refinement every K
+    rounds during arrivals was tried and dropped: a robot that completed such a round while
+    others did not refined alone, on owners the others did not yet hold (measured: tasks done
+    twice or never on 3 of 150 small fleets, against DBTA's 1), for 2.5-4 % of makespan on the
+    paper's dynamic patterns."""
 
     def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
