@@ -388,7 +388,6 @@ def test_a_packet_larger_than_one_frame_takes_more_frames_and_more_time(i, frame
         assert entries > 2  # the aggregate really spilled into a second frame
 
 
-
 @pytest.mark.parametrize("i, loss, seed", [(3, 0.2, 2), (3, 0.4, 1), (5, 0.2, 1), (5, 0.4, 2)])
 def test_packets_of_several_frames_under_loss_keep_one_table_per_view(i, loss, seed):
     # a robot that heard one frame of a packet counted the packet's flags and completed rounds
@@ -402,6 +401,7 @@ def test_packets_of_several_frames_under_loss_keep_one_table_per_view(i, loss, s
     assert s["rounds_disagreeing"] == 0, [(r["round"], r["split_views"]) for r in s["per_round"] if r["split_views"]]
     assert any(not x["complete"] for r in robots for x in r.protocol.results)  # the loss did bite
     assert s["tasks_completed"] == 12 and s["tasks_lost"] == 0
+
 
 def test_explicit_robots_and_tasks_from_a_json_file(tmp_path):
     import json

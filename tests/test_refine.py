@@ -94,7 +94,6 @@ def test_rdbta_allocates_every_task_exactly_once_on_a_perfect_channel(robots, ta
     assert sorted(t for q in s["queues"].values() for t in q) == list(range(tasks))
 
 
-
 def test_rdbta_does_its_wins_when_the_allocation_ends_before_a_refinement():
     # tasks arrive until the last round (4 every 2 s for 20 rounds): no round comes back empty,
     # so nobody refines. The robots waited for a refinement, and none of the 74 allocated tasks
@@ -109,6 +108,7 @@ def test_rdbta_does_its_wins_when_the_allocation_ends_before_a_refinement():
     assert s["tasks_completed"] == s["tasks_allocated"]
     assert s["conflicts"] == 0 and s["duplicated_tasks"] == 0
     assert sorted(t for q in s["queues"].values() for t in q) == sorted(t for q in ref["queues"].values() for t in q)
+
 
 def test_rdbta_refines_dbta_routes_toward_the_optimum_and_replays(tmp_path):
     sc = load("scenarios/paper-static.toml").with_overrides(robots=9, tasks=40, seed=3)
