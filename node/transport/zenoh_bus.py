@@ -875,6 +875,13 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                     if k is not None:
                         pending.add(k)
             gc.enable()
+            if launcher_seen["up"] and not stop.get("launcher_gone") and not pending and \
+                    _alive_key(prefix, "launcher") not in _alive_now(session, prefix, 1.0):
+                # the launcher's router went with the launcher: every token of the run vanished at
+                # once, and the robots' going can empty ``pending`` before the launcher's own
+                # delete reaches on_launcher (the log then did not say why the run ended)
+                log.error("recorder: %s; closing the log", LAUNCHER_GONE)
+                stop["launcher_gone"] = True
             sub.undeclare()
             while True:  # what arrived before the subscriber closed is kept
                 try:
