@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import random
+import sys
 import tempfile
 import traceback
 from pathlib import Path
@@ -146,10 +147,10 @@ def check(i: int, folder: Path, perfect: bool = False) -> tuple[str, str]:
         return "crash", traceback.format_exc()
     if sc.allocation.strategy == "none" or sc.protocol != "chaos":
         return "ok", ""
-    if perfect and not connected(sc):
-        return "split", "the radios do not form one network: each part allocates every task"
     if s.get("rounds_disagreeing"):
         return "disagree", f"rounds_disagreeing={s['rounds_disagreeing']} strategy={sc.allocation.strategy}"
+    if perfect and not connected(sc):
+        return "split", "the radios do not form one network: each part allocates every task"
     bad = {k: s[k] for k in ("duplicated_tasks", "tasks_lost", "unallocated") if s.get(k)}
     if perfect and bad:
         return "suspect", f"{bad} strategy={sc.allocation.strategy}"
@@ -172,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
             tally[what] = tally.get(what, 0) + 1
             if what not in ("ok", "refused", "split"):
                 print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
+            done = i - args.first + 1
+            if done % 25 == 0 or done == args.cases:
+                print(f"... {done} of {args.cases} cases", file=sys.stderr, flush=True)
     print(", ".join(f"{k} {v}" for k, v in sorted(tally.items())))
     return 1 if tally.get("crash") or tally.get("disagree") else 0
 

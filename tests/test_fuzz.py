@@ -9,7 +9,7 @@ from dataclasses import replace
 import pytest
 
 from analysis import scenario_fuzz
-from node.scenario import load
+from node.scenario import ScenarioError, load
 
 
 @pytest.mark.parametrize("i", range(24))
@@ -24,7 +24,7 @@ def test_the_cases_cover_what_they_claim(tmp_path):
         (tmp_path / "c.toml").write_text(scenario_fuzz.scenario_text(i))
         try:
             sc = load(str(tmp_path / "c.toml"))
-        except Exception:  # noqa: BLE001 - refusals are counted, not hidden
+        except ScenarioError:  # refusals are counted, not hidden
             seen["refused"] += 1
             continue
         seen["protocol"].add(sc.protocol)
@@ -43,7 +43,7 @@ def test_perfect_cases_have_no_loss_faults_or_moving_radios(tmp_path):
         (tmp_path / "c.toml").write_text(scenario_fuzz.scenario_text(i, perfect=True))
         try:
             sc = load(str(tmp_path / "c.toml"))
-        except Exception:  # noqa: BLE001
+        except ScenarioError:
             continue
         assert sc.radio.loss_prob == 0 and not sc.faults and sc.radio.mobility != "follow"
         assert sc.radio.model == "udg"
