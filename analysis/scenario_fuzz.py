@@ -16,6 +16,11 @@ loads it as ``mrta run`` would and runs it in process. It reports:
   or left unallocated, for a person to look at: on a perfect channel they come from rounds
   that complete at some robots and not at others.
 
+``--zenoh`` also runs every Chaos case of up to 7 robots and 30 rounds as robot processes
+over Zenoh (an embedded router, as ``mrta run``) and lists those whose per-round rows or
+metrics differ from the in-process run's ("differs"): the same scenario and seed must give the
+same receptions and allocation whichever transport runs it.
+
 Case ``i`` is the same file on every machine (its generator is seeded with ``i``). Found with
 it on 2026-12-23: the multi-frame packet fault (docs/membership.md, "One view, one table") and
 RDBTA robots that never set out when the allocation ended first (docs/findings.md).
@@ -129,9 +134,26 @@ def connected(sc) -> bool:
     return len(seen) == sc.n
 
 
-def check(i: int, folder: Path, perfect: bool = False) -> tuple[str, str]:
+SAME = ("makespan_s", "convergence_s", "radio_on_s", "conflicts", "tasks_completed", "rounds_disagreeing")
+
+
+def _rows(s: dict) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in s.get("per_round", [])]
+
+
+def over_zenoh(sc, inproc: dict, folder: Path) -> str:
+    """What differs between the run over Zenoh and the in-process summary ``inproc`` ("" if nothing)."""
+    from node.launcher import RunOptions, launch
+
+    z = launch(sc, RunOptions(transport="zenoh", out=folder / "zenoh"))
+    if _rows(z) != _rows(inproc):
+        return "per_round rows"
+    return ", ".join(f"{k} {inproc.get(k)} in process, {z.get(k)} over zenoh" for k in SAME if z.get(k) != inproc.get(k))
+
+
+def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> tuple[str, str]:
     """(outcome, detail) of case ``i``: "refused", "crash", "disagree", "split" (``perfect``: not
-    one network), "suspect" or "ok"."""
+    one network), "suspect", "differs" (``zenoh``) or "ok"."""
     from node.launcher import RunOptions, launch
     from node.scenario import ScenarioError, load
 
@@ -145,6 +167,13 @@ def check(i: int, folder: Path, perfect: bool = False) -> tuple[str, str]:
         s = launch(sc, RunOptions(transport="inproc", record=False))
     except Exception:  # noqa: BLE001 - any crash is the finding
         return "crash", traceback.format_exc()
+    if zenoh and sc.protocol == "chaos" and sc.n <= 7 and sc.chaos.rounds <= 30:
+        try:
+            diff = over_zenoh(sc, s, folder / f"case{i}")
+        except Exception:  # noqa: BLE001 - a run that fails over Zenoh is the finding
+            return "crash", "over zenoh: " + traceback.format_exc()
+        if diff:
+            return "differs", diff
     if sc.allocation.strategy == "none" or sc.protocol != "chaos":
         return "ok", ""
     if s.get("rounds_disagreeing"):
@@ -162,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", type=count(1, 1_000_000), default=400)
     ap.add_argument("--first", type=count(0, 10**9), default=0, help="the first case number")
     ap.add_argument("--perfect", action="store_true", help="perfect channels, no faults: list lost or doubled tasks")
+    ap.add_argument("--zenoh", action="store_true", help="also run small Chaos cases over Zenoh and compare")
     ap.add_argument("--keep", type=Path, help="write the case files here (default: a temporary folder)")
     args = ap.parse_args(argv)
     tally: dict[str, int] = {}
@@ -169,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for i in range(args.first, args.first + args.cases):
-            what, detail = check(i, folder, args.perfect)
+            what, detail = check(i, folder, args.perfect, args.zenoh)
             tally[what] = tally.get(what, 0) + 1
             if what not in ("ok", "refused", "split"):
                 print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
@@ -177,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
             if done % 25 == 0 or done == args.cases:
                 print(f"... {done} of {args.cases} cases", file=sys.stderr, flush=True)
     print(", ".join(f"{k} {v}" for k, v in sorted(tally.items())))
-    return 1 if tally.get("crash") or tally.get("disagree") else 0
+    return 1 if tally.get("crash") or tally.get("disagree") or tally.get("differs") else 0
 
 
 if __name__ == "__main__":

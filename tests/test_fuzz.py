@@ -4,6 +4,7 @@ its first cases, so that a change that breaks either shows here."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import pytest
@@ -58,3 +59,18 @@ def test_a_fleet_whose_radios_do_not_reach_each_other_is_not_one_network():
     assert scenario_fuzz.connected(base)
     assert not scenario_fuzz.connected(replace(base, radio=replace(base.radio, range_m=base.robots.spacing_m / 2,
                                                                    interference_range_m=base.robots.spacing_m / 2)))
+
+
+def test_a_random_scenario_gives_the_same_rounds_over_zenoh(tmp_path):
+    # case 3: 3 robots, DBTA (robot processes and an embedded router, against the in-process run)
+    assert scenario_text_is(3, strategy="dbta", robots=3, tmp_path=tmp_path)
+    what, detail = scenario_fuzz.check(3, tmp_path, zenoh=True)
+    assert what == "ok", detail
+    z = json.loads((tmp_path / "case3" / "zenoh" / "summary.json").read_text())  # it did run over Zenoh
+    assert z["transport"] == "zenoh" and len(scenario_fuzz._rows(z)) > 0  # and had rounds to compare
+
+
+def scenario_text_is(i: int, strategy: str, robots: int, tmp_path) -> bool:
+    (tmp_path / "c.toml").write_text(scenario_fuzz.scenario_text(i))
+    sc = load(str(tmp_path / "c.toml"))
+    return sc.allocation.strategy == strategy and sc.n == robots and sc.protocol == "chaos"
