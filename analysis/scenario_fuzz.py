@@ -167,7 +167,9 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> t
         s = launch(sc, RunOptions(transport="inproc", record=False))
     except Exception:  # noqa: BLE001 - any crash is the finding
         return "crash", traceback.format_exc()
-    if zenoh and sc.protocol == "chaos" and sc.n <= 7 and sc.chaos.rounds <= 30:
+    compared = zenoh and sc.protocol == "chaos" and sc.n <= 7 and sc.chaos.rounds <= 30
+    same = "the same over zenoh" if compared else ""
+    if compared:
         try:
             diff = over_zenoh(sc, s, folder / f"case{i}")
         except Exception:  # noqa: BLE001 - a run that fails over Zenoh is the finding
@@ -175,7 +177,7 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> t
         if diff:
             return "differs", diff
     if sc.allocation.strategy == "none" or sc.protocol != "chaos":
-        return "ok", ""
+        return "ok", same
     if s.get("rounds_disagreeing"):
         return "disagree", f"rounds_disagreeing={s['rounds_disagreeing']} strategy={sc.allocation.strategy}"
     if perfect and not connected(sc):
@@ -183,7 +185,7 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> t
     bad = {k: s[k] for k in ("duplicated_tasks", "tasks_lost", "unallocated") if s.get(k)}
     if perfect and bad:
         return "suspect", f"{bad} strategy={sc.allocation.strategy}"
-    return "ok", ""
+    return "ok", same
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -201,6 +203,8 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.first, args.first + args.cases):
             what, detail = check(i, folder, args.perfect, args.zenoh)
             tally[what] = tally.get(what, 0) + 1
+            if detail == "the same over zenoh":
+                tally["ok (the same over zenoh)"] = tally.get("ok (the same over zenoh)", 0) + 1
             if what not in ("ok", "refused", "split"):
                 print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
             done = i - args.first + 1

@@ -65,7 +65,7 @@ def test_a_random_scenario_gives_the_same_rounds_over_zenoh(tmp_path):
     # case 3: 3 robots, DBTA (robot processes and an embedded router, against the in-process run)
     assert scenario_text_is(3, strategy="dbta", robots=3, tmp_path=tmp_path)
     what, detail = scenario_fuzz.check(3, tmp_path, zenoh=True)
-    assert what == "ok", detail
+    assert (what, detail) == ("ok", "the same over zenoh"), detail
     z = json.loads((tmp_path / "case3" / "zenoh" / "summary.json").read_text())  # it did run over Zenoh
     assert z["transport"] == "zenoh" and len(scenario_fuzz._rows(z)) > 0  # and had rounds to compare
 
