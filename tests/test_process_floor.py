@@ -35,15 +35,21 @@ def test_referenced_pages_follow_what_a_process_touched():
             os._exit(0)
     try:
         assert os.read(done_r, 1) == b"r"
-        process_floor.clear_referenced([pid])
-        quiet = sum(process_floor.referenced([pid]).values())
+        quiet = []
+        for _ in range(3):  # (the least of three windows: see below)
+            process_floor.clear_referenced([pid])
+            quiet.append(sum(process_floor.referenced([pid]).values()))
         os.write(go_w, b"g")
         assert os.read(done_r, 1) == b"d"
         busy = process_floor.referenced([pid])
     finally:
         os.write(go_w, b"e")
         os.waitpid(pid, 0)
-    assert quiet < 1024  # KB: a process blocked in read touches next to nothing
+    # KB: a process blocked in read touches next to nothing. The kernel now and then marks some
+    # of a forked process's pages referenced on its own (a fork of a large parent, measured:
+    # 0 KB in 19 of 20 windows, 504 KB in one; once 1140 KB in a full-suite run), so the least
+    # of three windows is what the process did
+    assert min(quiet) < 1024, quiet
     # every page was touched once; the kernel may clear some referenced bits again before they
     # are read (this machine runs DAMON, kdamond with paddr monitoring, which samples accesses
     # by clearing them: 87-101 % of the 8 MB were seen, over 21 runs), so most, not all
