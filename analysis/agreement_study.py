@@ -34,14 +34,18 @@ QUALITY = ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "ro
 
 
 def one(strategy: str, pattern: str, seed: int, tasks: int, robots: int | None = None, loss: float = 0.0,
-        keys: tuple[str, ...] = QUALITY) -> dict:
-    """One in-process run of ``scenarios/paper-<pattern>.toml`` without watch rounds: ``keys`` of its summary."""
+        keys: tuple[str, ...] = QUALITY, layout: str | None = None, watch: bool = False) -> dict:
+    """One in-process run of ``scenarios/paper-<pattern>.toml``, without watch rounds unless
+    ``watch``: ``keys`` of its summary."""
     from node.launcher import RunOptions, launch
     from node.scenario import load
 
     sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=tasks, seed=seed,
                                                                  robots=robots)
-    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
+    if not watch:
+        sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
+    if layout:
+        sc = replace(sc, allocation=replace(sc.allocation, layout=layout))
     if loss:
         sc = replace(sc, radio=replace(sc.radio, loss_prob=loss))
     s = launch(sc, RunOptions(transport="inproc", record=False))
@@ -61,14 +65,10 @@ FRAMES = ("rounds_disagreeing", "conflicts", "tasks_lost", "unallocated", "tasks
 
 
 def frames(strategy: str, pattern: str, seed: int, loss: float) -> dict:
-    """A run of the paper's setup with 40 tasks on the 2-entry layout (DBTA_3..5: 2-3 frames a slot)."""
-    from node.launcher import RunOptions, launch
-    from node.scenario import load
-
-    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=40, seed=seed)
-    sc = replace(sc, allocation=replace(sc.allocation, layout="2x103"), radio=replace(sc.radio, loss_prob=loss))
-    s = launch(sc, RunOptions(transport="inproc", record=False))
-    return {k: round(s[k], 1) if isinstance(s[k], float) else s[k] for k in FRAMES}
+    """A run of the paper's setup (watch rounds on) with 40 tasks on the 2-entry layout
+    (DBTA_3..5: 2-3 frames a slot)."""
+    s = one(strategy, pattern, seed, 40, loss=loss, keys=FRAMES, layout="2x103", watch=True)
+    return {k: round(v, 1) if isinstance(v, float) else v for k, v in s.items()}
 
 
 def main(argv: list[str] | None = None) -> int:

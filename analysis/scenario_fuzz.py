@@ -120,20 +120,7 @@ def scenario_text(i: int, perfect: bool = False) -> str:
     return "\n".join(out) + "\n"
 
 
-def connected(sc) -> bool:
-    """Whether the robots' radios (within ``range_m`` of each other) form one network."""
-    pos = sc.positions()
-    reach = sc.radio.range_m
-    seen, todo = {0}, [0]
-    while todo:
-        a = todo.pop()
-        for b in range(sc.n):
-            if b not in seen and (pos[a][0] - pos[b][0]) ** 2 + (pos[a][1] - pos[b][1]) ** 2 <= reach ** 2:
-                seen.add(b)
-                todo.append(b)
-    return len(seen) == sc.n
-
-
+SAME_OVER_ZENOH = "the same over zenoh"  # the detail of a case compared over Zenoh and found the same
 SAME = ("makespan_s", "convergence_s", "radio_on_s", "conflicts", "tasks_completed", "rounds_disagreeing")
 
 
@@ -168,7 +155,7 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> t
     except Exception:  # noqa: BLE001 - any crash is the finding
         return "crash", traceback.format_exc()
     compared = zenoh and sc.protocol == "chaos" and sc.n <= 7 and sc.chaos.rounds <= 30
-    same = "the same over zenoh" if compared else ""
+    same = SAME_OVER_ZENOH if compared else ""
     if compared:
         try:
             diff = over_zenoh(sc, s, folder / f"case{i}")
@@ -180,7 +167,7 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> t
         return "ok", same
     if s.get("rounds_disagreeing"):
         return "disagree", f"rounds_disagreeing={s['rounds_disagreeing']} strategy={sc.allocation.strategy}"
-    if perfect and not connected(sc):
+    if perfect and sc.hop_diameter() is None:  # (None: the radios do not form one network)
         return "split", "the radios do not form one network: each part allocates every task"
     bad = {k: s[k] for k in ("duplicated_tasks", "tasks_lost", "unallocated") if s.get(k)}
     if perfect and bad:
@@ -203,8 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.first, args.first + args.cases):
             what, detail = check(i, folder, args.perfect, args.zenoh)
             tally[what] = tally.get(what, 0) + 1
-            if detail == "the same over zenoh":
-                tally["ok (the same over zenoh)"] = tally.get("ok (the same over zenoh)", 0) + 1
+            if detail == SAME_OVER_ZENOH:
+                tally[f"ok ({SAME_OVER_ZENOH})"] = tally.get(f"ok ({SAME_OVER_ZENOH})", 0) + 1
             if what not in ("ok", "refused", "split"):
                 print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
             done = i - args.first + 1

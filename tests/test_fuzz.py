@@ -55,10 +55,11 @@ def test_perfect_cases_have_no_loss_faults_or_moving_radios(tmp_path):
 
 
 def test_a_fleet_whose_radios_do_not_reach_each_other_is_not_one_network():
+    # what --perfect skips (Scenario.hop_diameter is None)
     base = load("scenarios/line.toml")
-    assert scenario_fuzz.connected(base)
-    assert not scenario_fuzz.connected(replace(base, radio=replace(base.radio, range_m=base.robots.spacing_m / 2,
-                                                                   interference_range_m=base.robots.spacing_m / 2)))
+    assert base.hop_diameter() is not None
+    assert replace(base, radio=replace(base.radio, range_m=base.robots.spacing_m / 2,
+                                       interference_range_m=base.robots.spacing_m / 2)).hop_diameter() is None
 
 
 def test_a_random_scenario_gives_the_same_rounds_over_zenoh(tmp_path):
