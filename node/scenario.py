@@ -175,6 +175,7 @@ class Scenario:
     membership: MembershipConfig = field(default_factory=MembershipConfig)
     faults: tuple[Fault, ...] = ()
     text: str = ""  # the TOML it was read from, recorded in the MCAP metadata
+    auto_slot: bool = False  # the file left chaos.slot_us out: the slot fits the largest frame (_fit_slot)
 
     @property
     def n(self) -> int:
@@ -260,6 +261,7 @@ class Scenario:
                 raise ScenarioError(s.source, "robots.count",
                                     f"{len(s.robots.positions_m)} (the number of explicit positions_m)", robots)
             s = replace(s, robots=replace(s.robots, count=robots))
+        s = _fit_slot(s)
         try:
             _check_cross(s)
         except ScenarioError as e:  # (a limit the option's value broke: said of the option, not of the file)
@@ -589,6 +591,24 @@ def largest_frame(s: Scenario, n: int | None = None) -> int:
     return HEADER_BYTES + layout.flags_bytes + 1 + 5 * layout.entries_per_frame
 
 
+DEFAULT_SLOT_US = ChaosConfig.slot_us
+
+
+def _fit_slot(s: Scenario) -> Scenario:
+    """A Chaos scenario that leaves ``chaos.slot_us`` out gets the default slot, or the least
+    multiple of 500 us that carries its largest frame if that is longer (an allocation frame of
+    the 20x13 or 2x103 layout, 126 bytes, takes 4224 us on air: 4500 us, the paper scenarios'
+    slot). A slot the file sets is kept, and checked."""
+    from .radio import MAX_FRAME_BYTES, airtime_us
+
+    if not s.auto_slot or s.protocol != "chaos":
+        return s
+    frame = largest_frame(s)
+    air = airtime_us(min(frame, MAX_FRAME_BYTES))  # (a frame too long is refused by _check_frames)
+    slot = max(DEFAULT_SLOT_US, -(-air // 500) * 500)
+    return s if slot == s.chaos.slot_us else replace(s, chaos=replace(s.chaos, slot_us=slot))
+
+
 def _check_frames(s: Scenario) -> None:
     """Every frame fits 127 bytes and its slot: found at load, not mid-run."""
     from .radio import MAX_FRAME_BYTES, airtime_us
@@ -664,6 +684,7 @@ def parse(text: str, source: str = "<string>") -> Scenario:
         membership=MembershipConfig(**_section(source, data, "membership")),
         faults=faults,
         protocol=meta.get("protocol", "chaos"),
+        auto_slot="slot_us" not in data.get("chaos", {}),
     )
     s = _apply_allocation(s)
     if "count" not in robots and s.robots.layout == "explicit":
@@ -675,6 +696,7 @@ def parse(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError(source, "tasks.file", "a readable JSON list of [x, y] or [x, y, arrival_s] "
                                 "(or {\"tasks\": [{\"x_m\", \"y_m\", \"arrival_s\"}]})", str(e)) from None
         s = replace(s, tasks=replace(s.tasks, count=n))
+    s = _fit_slot(s)
     _check_cross(s)
     return s
 

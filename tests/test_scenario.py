@@ -63,6 +63,34 @@ def test_explicit_layout_count_defaults_to_the_number_of_positions(tmp_path):
     assert sc.n == 3 and sc.positions() == [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)]
 
 
+@pytest.mark.parametrize("strategy", ["dbta", "ibta", "aata", "rdbta3"])
+def test_an_allocation_file_that_leaves_the_slot_out_gets_one_its_frames_fit(tmp_path, strategy):
+    # the shortest allocation file a user would write: its 126-byte frames take 4224 us on air,
+    # longer than the default 4000 us slot (it used to be refused with chaos.slot_us)
+    from node.radio import airtime_us
+
+    p = tmp_path / "alloc.toml"
+    p.write_text(f'[robots]\ncount = 4\n[tasks]\ncount = 5\n[allocation]\nstrategy = "{strategy}"\n')
+    sc = scenario_mod.load(p)
+    assert airtime_us(scenario_mod.largest_frame(sc)) <= sc.chaos.slot_us == 4500
+    assert sc.with_overrides(robots=9, seed=4).chaos.slot_us == 4500
+    # a slot the file gives is the file's: too short is still refused, and said of the field
+    p.write_text(p.read_text() + "[chaos]\nslot_us = 4000\n")
+    with pytest.raises(ScenarioError, match="chaos.slot_us"):
+        scenario_mod.load(p)
+
+
+def test_a_file_that_leaves_the_slot_out_gets_the_default_unless_its_frames_need_more(tmp_path):
+    p = tmp_path / "max.toml"
+    p.write_text("[robots]\ncount = 4\n[tasks]\ncount = 5\n")
+    sc = scenario_mod.load(p)
+    assert sc.chaos.app == "max" and sc.chaos.slot_us == scenario_mod.ChaosConfig().slot_us == 4000
+    assert sc.with_overrides(strategy="dbta").chaos.slot_us == 4500  # (--strategy: the frames it sends)
+    assert sc.with_overrides(protocol="netflood").chaos.slot_us == 320  # (netflood's backoff unit)
+    with pytest.raises(ScenarioError, match="chaos.slot_us"):  # (demo.toml sets slot_us = 4000 itself)
+        scenario_mod.load("scenarios/demo.toml").with_overrides(strategy="dbta", tasks=5)
+
+
 # --- bad inputs ---------------------------------------------------------------------------------
 
 BAD = {
