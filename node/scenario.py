@@ -570,8 +570,23 @@ def _check_cross(s: Scenario) -> None:
     if period_slots <= 2:
         raise ScenarioError(src, "chaos.period_ms", f"a period of more than 2 slots of {c.slot_us} us "
                             f"(chaos.slot_us)", c.period_ms)
-    if c.max_slots >= period_slots:
-        raise ScenarioError(src, "chaos.max_slots", f"fewer than the {period_slots} slots of one period", c.max_slots)
+    fps = frames_per_packet(s) if s.protocol == "chaos" else 1
+    if c.max_slots * fps >= period_slots:
+        raise ScenarioError(src, "chaos.max_slots", f"fewer than the {period_slots} slots of one period" if fps == 1
+                            else f"fewer than {-(-period_slots // fps)} slots: a packet of {s.allocation.strategy} on "
+                            f"the {s.allocation.layout} layout takes {fps} frames, one a tick of {c.slot_us} us, and "
+                            f"a round's slots fit in one period ({period_slots} ticks)", c.max_slots)
+
+
+def frames_per_packet(s: Scenario) -> int:
+    """Frames (one a tick) that a Chaos packet of the scenario's application takes: DBTA_i
+    sends at least i entries a packet, more than one frame of some layouts holds
+    (node.allocapp.DbtaApp.frames_per_slot)."""
+    if s.chaos.app != "alloc" or s.allocation.kind == "aata":
+        return 1
+    from .alloc import LAYOUTS
+
+    return -(-s.allocation.i // LAYOUTS[s.allocation.layout].entries_per_frame)
 
 
 def largest_frame(s: Scenario, n: int | None = None) -> int:

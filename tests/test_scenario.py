@@ -80,6 +80,35 @@ def test_an_allocation_file_that_leaves_the_slot_out_gets_one_its_frames_fit(tmp
         scenario_mod.load(p)
 
 
+@pytest.mark.parametrize("layout", ["2x103", "20x13"])
+def test_the_loader_counts_the_frames_of_a_packet_as_chaos_does(layout):
+    from node.robot import Robot
+
+    base = scenario_mod.parse(f'[robots]\ncount = 4\n[tasks]\ncount = 5\n[allocation]\nlayout = "{layout}"\n')
+    for strategy in ("dbta1", "dbta2", "dbta3", "dbta4", "dbta5", "ibta", "aata", "pdbta", "pdbta2", "rdbta4"):
+        sc = base.with_overrides(strategy=strategy)
+        assert Robot(sc, 0).protocol.fps == scenario_mod.frames_per_packet(sc), (strategy, layout)
+    assert Robot(base, 0).protocol.fps == scenario_mod.frames_per_packet(base) == 1  # (the max application)
+    assert max(scenario_mod.frames_per_packet(base.with_overrides(strategy=f"dbta{i}")) for i in range(1, 6)) \
+        == (3 if layout == "2x103" else 1)
+
+
+def test_a_round_of_multi_frame_packets_that_outlasts_the_period_is_refused_at_load(tmp_path):
+    # DBTA_3 on the 2x103 layout sends 2 frames a slot: 127 slots take 254 ticks of 4500 us,
+    # more than a 1000 ms period's 222 (it used to load and fail in every robot as it started)
+    p = tmp_path / "dbta3.toml"
+    text = '[robots]\ncount = 4\n[tasks]\ncount = 5\n[allocation]\nstrategy = "dbta3"\nmax_rounds = 4\n'
+    p.write_text(text + "[chaos]\nperiod_ms = 1000\n")
+    with pytest.raises(ScenarioError, match=r"chaos.max_slots: expected fewer than 111 slots: .* 2 frames") as e:
+        scenario_mod.load(p)
+    assert "\n" not in str(e.value)
+    p.write_text(text + "[chaos]\nperiod_ms = 1000\nmax_slots = 110\n")  # 220 ticks of 222: it fits, and runs
+    from node.launcher import RunOptions, launch
+
+    s = launch(scenario_mod.load(p), RunOptions(transport="inproc", record=False))
+    assert s["rounds"] == 4 and not s["dead"]
+
+
 def test_a_file_that_leaves_the_slot_out_gets_the_default_unless_its_frames_need_more(tmp_path):
     p = tmp_path / "max.toml"
     p.write_text("[robots]\ncount = 4\n[tasks]\ncount = 5\n")
