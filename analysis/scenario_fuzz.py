@@ -1,6 +1,6 @@
 """Random scenario files, run in process: crashes and broken promises.
 
-``python -m analysis.scenario_fuzz [--cases 400] [--first 0] [--perfect] [--keep DIR]`` writes
+``python -m analysis.scenario_fuzz [--cases 400] [--first 0] [--perfect | --wide] [--zenoh] [--keep DIR]`` writes
 one random scenario file per case (1-12 robots on a grid, a line or explicit positions; UDG or
 log-distance radios, shadowing, frame loss, moving radios; Chaos with every strategy and plain
 Chaos, or netflood; odd Chaos parameters, membership settings, kills, restarts and partitions),
@@ -16,6 +16,10 @@ loads it as ``mrta run`` would and runs it in process. It reports:
   or left unallocated, for a person to look at: on a perfect channel they come from rounds
   that complete at some robots and not at others.
 
+``--wide`` draws other files (:func:`wide_text`): up to 16 robots, every field of every
+section now and then, at the ends of its range too, and up to three faults. What it checks is
+the same: a refusal in one line, or a run with no crash and no disagreeing round.
+
 ``--zenoh`` also runs every Chaos case of up to 7 robots and 30 rounds as robot processes
 over Zenoh (an embedded router, as ``mrta run``) and lists those whose per-round rows or
 metrics differ from the in-process run's ("differs"): the same scenario and seed must give the
@@ -23,7 +27,10 @@ same receptions and allocation whichever transport runs it.
 
 Case ``i`` is the same file on every machine (its generator is seeded with ``i``). Found with
 it on 2026-12-23: the multi-frame packet fault (docs/membership.md, "One view, one table") and
-RDBTA robots that never set out when the allocation ended first (docs/findings.md).
+RDBTA robots that never set out when the allocation ended first (docs/findings.md). Found
+with ``--wide`` on 2026-12-23: an allocation file without ``chaos.slot_us`` refused for a slot
+its frames did not fit, and multi-frame rounds longer than the period that loaded and then
+failed in every robot (README, "Layouts").
 """
 
 from __future__ import annotations
@@ -120,6 +127,138 @@ def scenario_text(i: int, perfect: bool = False) -> str:
     return "\n".join(out) + "\n"
 
 
+def _edge(rng: random.Random, lo, hi, typical: list):
+    """A field's value for ``--wide``: its least or greatest value now and then, else a typical one."""
+    r = rng.random()
+    return lo if r < 0.15 else hi if r < 0.25 else rng.choice(typical)
+
+
+RADIO_FIELDS = (("tx_power_dbm", -40, 20, [0.0, -10.0]), ("sensitivity_dbm", -130, 0, [-95.0, -85.0]),
+                ("noise_floor_dbm", -150, 0, [-100.0]), ("interference_floor_dbm", -150, 0, [-110.0]),
+                ("capture_db", 0, 60, [3.0, 6.0]), ("pathloss_exponent", 1, 8, [2.0, 3.0, 4.0]),
+                ("pathloss_d0_db", 0, 200, [40.0, 55.0]), ("d0_m", 0.01, 100, [1.0]),
+                ("shadowing_sigma_db", 0, 30, [2.0, 6.0]), ("ci_loss_per_extra_tx", 0, 1, [0.0, 0.1]),
+                ("loss_prob", 0, 1, [0.0, 0.1, 0.4]))
+NETFLOOD_FIELDS = (("interval_ms", 1, 60_000, [200, 1000, 2000]), ("hops_max", 1, 255, [2, 5]),
+                   ("min_be", 0, 8, [0, 3]), ("max_backoffs", 0, 16, [0, 4]), ("cca_threshold_dbm", -130, 0, [-90, -77]),
+                   ("spread_ms", 0, 60_000, [0, 50, 500]), ("quiet_ms", 1, 60_000, [100, 1000]))
+ALLOCATION_FIELDS = (("speed_mps", 0.001, 1000, [0.5, 1.0, 5.0]), ("repool_rounds", 1, 1000, [1, 3]),
+                     ("passes", 1, 8, [1, 2]), ("refine_iterations", 0, 100_000, [0, 10, 500]),
+                     ("initiator_bids", 1, 5, [1, 3]))
+MEMBERSHIP_FIELDS = (("suspect_rounds", 1, 1000, [1, 2, 3]), ("isolation_rounds", 1, 1000, [1, 3, 5]),
+                     ("watch_every_rounds", 0, 100_000, [0, 1, 4]))
+
+
+def wide_text(i: int) -> str:
+    """The TOML of case ``i`` of ``--wide``: every field of every section drawn now and then,
+    at the ends of its range too (a slot of 500 us or a second, a period of 1 ms or an hour, no
+    transmit power, every frame lost, two robots in one place, robots and tasks at negative
+    coordinates, explicit tasks with arrival times, up to three faults). ``max_slots`` stays at
+    most 2000 so that a round nobody completes still ends in seconds."""
+    rng = random.Random(f"wide-{i}")
+    n = rng.choice([1, 2, 3, 4, 5, 6, 8, 10, 13, 16])
+    proto = "netflood" if rng.random() < 0.3 else "chaos"
+    strategy = rng.choice(["dbta", "ibta", "dbta1", "dbta5", "none"] if proto == "netflood" else
+                          ["dbta", "ibta", "aata", "dbta3", "pdbta", "pdbta2", "rdbta", "rdbta4", "none"])
+    layout = rng.choice(["grid", "line", "explicit"])
+    out = ["[scenario]", f"seed = {_edge(rng, 0, 2**64 - 1, [1, 7, 12345])}", f'protocol = "{proto}"',
+           "[robots]", f"count = {n}", f'layout = "{layout}"']
+    if layout == "explicit":
+        pts = [[round(rng.uniform(-50, 50), 2), round(rng.uniform(-50, 50), 2)] for _ in range(n)]
+        if n > 1 and rng.random() < 0.2:
+            pts[1] = pts[0]
+        out.append(f"positions_m = {json.dumps(pts)}")
+    else:
+        out.append(f"spacing_m = {_edge(rng, 0.001, 1e5, [1.0, 10.0, 20.0, 35.0])}")
+        if layout == "grid" and rng.random() < 0.5:
+            out.append(f"columns = {rng.choice([0, 1, n, n + 3])}")
+        if rng.random() < 0.3:
+            out.append(f"jitter_m = {_edge(rng, 0, 1e5, [0.5, 3.0, 20.0])}")
+        if rng.random() < 0.3:
+            out.append(f"origin_m = [{rng.uniform(-1e3, 1e3):.1f}, {rng.uniform(-1e3, 1e3):.1f}]")
+    reach = _edge(rng, 0.01, 1e6, [10.0, 25.0, 50.0])
+    out += ["[radio]", f'model = "{rng.choice(["udg", "logdistance"])}"', f"range_m = {reach}",
+            f"interference_range_m = {min(1e6, reach * rng.choice([1.0, 1.5, 3.0]))}"]
+    out += [f"{key} = {float(_edge(rng, lo, hi, typical))}" for key, lo, hi, typical in RADIO_FIELDS
+            if rng.random() < 0.35]
+    if proto == "chaos":
+        if rng.random() < 0.2:
+            out.append('mobility = "follow"')
+        out.append("[chaos]")
+        if rng.random() < 0.15:
+            out.append(f"slot_us = {_edge(rng, 500, 1_000_000, [4500, 5000, 10000])}")
+        if rng.random() < 0.3:
+            out.append(f"period_ms = {_edge(rng, 1, 3_600_000, [200, 1000, 2000])}")
+        if rng.random() < 0.4:
+            out.append(f"max_slots = {_edge(rng, 2, 2000, [10, 50, 127, 300])}")
+        if rng.random() < 0.3:
+            out.append(f"n_tx_complete = {_edge(rng, 1, 255, [1, 3, 5])}")
+        if rng.random() < 0.3:
+            lo = rng.randint(1, 8)
+            out += [f"timeout_min_slots = {lo}", f"timeout_max_slots = {lo + rng.randint(1, 10)}"]
+        if rng.random() < 0.3:
+            out.append(f"initiator = {rng.randrange(n)}")
+        if strategy == "none":
+            out.append(f"rounds = {rng.randint(1, 15)}")
+    else:
+        out.append("[netflood]")
+        out += [f"{key} = {_edge(rng, lo, hi, typical)}" for key, lo, hi, typical in NETFLOOD_FIELDS
+                if rng.random() < 0.4]
+        if rng.random() < 0.3:
+            out.append(f"max_be = {rng.randint(3, 8)}")
+        if rng.random() < 0.3:
+            out.append(f"originators = {sorted(rng.sample(range(n), rng.randint(1, n)))}")
+    if strategy != "none":
+        pattern = rng.choice(["static", "continuous", "spiking", "explicit"])
+        out += ["[tasks]", f'pattern = "{pattern}"']
+        if pattern == "explicit":
+            k = rng.randint(1, 12)
+            out.append(f"positions_m = {json.dumps([[round(rng.uniform(-100, 100), 1), round(rng.uniform(-100, 100), 1)] for _ in range(k)])}")
+            if rng.random() < 0.6:
+                out.append(f"arrivals_s = {json.dumps(sorted(round(rng.uniform(0, 10), 2) for _ in range(k)))}")
+        else:
+            out.append(f"count = {rng.choice([1, 2, 5, 17, 40])}")
+            if rng.random() < 0.4:
+                out.append(f"area_m = [{_edge(rng, 0.001, 1e4, [10.0, 200.0])}, {_edge(rng, 0.001, 1e4, [10.0, 200.0])}]")
+            for key, lo, hi, typical in (("interval_ms", 1, 3_600_000, [500, 2000, 10000]),
+                                         ("per_interval", 1, 100_000, [1, 3]), ("spike", 1, 100_000, [2, 10])):
+                if rng.random() < 0.3:
+                    out.append(f"{key} = {_edge(rng, lo, hi, typical)}")
+        out += ["[allocation]", f'strategy = "{strategy}"', f"max_rounds = {rng.choice([1, 2, 6, 20, 40])}"]
+        if strategy in ("dbta", "pdbta", "rdbta") and rng.random() < 0.3:
+            out.append(f"bids = {rng.randint(1, 5)}")
+        if rng.random() < 0.3:
+            out.append(f'layout = "{rng.choice(["20x13", "2x103"])}"')
+        out += [f"{key} = {_edge(rng, lo, hi, typical)}" for key, lo, hi, typical in ALLOCATION_FIELDS
+                if rng.random() < 0.25]
+        if rng.random() < 0.2:
+            out.append(f'rule = "{rng.choice(["algorithm2", "all_wins"])}"')
+    if proto == "chaos" and rng.random() < 0.5:
+        out += ["[membership]", f"enabled = {'true' if rng.random() < 0.8 else 'false'}"]
+        out += [f"{key} = {_edge(rng, lo, hi, typical)}" for key, lo, hi, typical in MEMBERSHIP_FIELDS
+                if rng.random() < 0.5]
+    if proto == "chaos" and n >= 2 and rng.random() < 0.5:
+        for _ in range(rng.randint(1, 3)):
+            k = rng.randrange(n)
+            if rng.random() < 0.5:
+                at = rng.randint(0, 6)
+                out += ["[[faults]]", 'kind = "kill"', f"robot = {k}",
+                        f"at_round = {at}" if rng.random() < 0.7 else f"at_s = {rng.uniform(0, 8):.3f}"]
+                if rng.random() < 0.5:
+                    out += ["[[faults]]", 'kind = "restart"', f"robot = {k}", f"at_round = {at + rng.randint(1, 5)}"]
+            else:
+                ids = list(range(n))
+                rng.shuffle(ids)
+                cut = rng.randint(1, n - 1)
+                groups = [sorted(ids[:cut]), sorted(ids[cut:])]
+                if cut > 1 and rng.random() < 0.3:
+                    groups = [sorted(ids[:1]), sorted(ids[1:cut]), sorted(ids[cut:])]
+                out += ["[[faults]]", 'kind = "partition"', f"groups = {groups}", f"from_round = {rng.randint(0, 4)}"]
+                if rng.random() < 0.6:
+                    out.append(f"to_round = {rng.randint(5, 12)}")
+    return "\n".join(out) + "\n"
+
+
 SAME_OVER_ZENOH = "the same over zenoh"  # the detail of a case compared over Zenoh and found the same
 SAME = ("makespan_s", "convergence_s", "radio_on_s", "conflicts", "tasks_completed", "rounds_disagreeing")
 
@@ -138,14 +277,14 @@ def over_zenoh(sc, inproc: dict, folder: Path) -> str:
     return ", ".join(f"{k} {inproc.get(k)} in process, {z.get(k)} over zenoh" for k in SAME if z.get(k) != inproc.get(k))
 
 
-def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False) -> tuple[str, str]:
+def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False, wide: bool = False) -> tuple[str, str]:
     """(outcome, detail) of case ``i``: "refused", "crash", "disagree", "split" (``perfect``: not
     one network), "suspect", "differs" (``zenoh``) or "ok"."""
     from node.launcher import RunOptions, launch
     from node.scenario import ScenarioError, load
 
     path = folder / f"case{i}.toml"
-    path.write_text(scenario_text(i, perfect))
+    path.write_text(wide_text(i) if wide else scenario_text(i, perfect))
     try:
         sc = load(str(path))
     except ScenarioError as e:
@@ -179,7 +318,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m analysis.scenario_fuzz", description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", type=count(1, 1_000_000), default=400)
     ap.add_argument("--first", type=count(0, 10**9), default=0, help="the first case number")
-    ap.add_argument("--perfect", action="store_true", help="perfect channels, no faults: list lost or doubled tasks")
+    kind = ap.add_mutually_exclusive_group()
+    kind.add_argument("--perfect", action="store_true", help="perfect channels, no faults: list lost or doubled tasks")
+    kind.add_argument("--wide", action="store_true", help="every field of the scenario file, at its limits too")
     ap.add_argument("--zenoh", action="store_true", help="also run small Chaos cases over Zenoh and compare")
     ap.add_argument("--keep", type=Path, help="write the case files here (default: a temporary folder)")
     args = ap.parse_args(argv)
@@ -188,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for i in range(args.first, args.first + args.cases):
-            what, detail = check(i, folder, args.perfect, args.zenoh)
+            what, detail = check(i, folder, args.perfect, args.zenoh, args.wide)
             tally[what] = tally.get(what, 0) + 1
             if detail == SAME_OVER_ZENOH:
                 tally[f"ok ({SAME_OVER_ZENOH})"] = tally.get(f"ok ({SAME_OVER_ZENOH})", 0) + 1

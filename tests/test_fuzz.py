@@ -75,3 +75,33 @@ def scenario_text_is(i: int, strategy: str, robots: int, tmp_path) -> bool:
     (tmp_path / "c.toml").write_text(scenario_fuzz.scenario_text(i))
     sc = load(str(tmp_path / "c.toml"))
     return sc.allocation.strategy == strategy and sc.n == robots and sc.protocol == "chaos"
+
+
+@pytest.mark.parametrize("i", range(40))
+def test_a_wide_random_scenario_is_refused_in_one_line_or_runs(i, tmp_path):
+    what, detail = scenario_fuzz.check(i, tmp_path, wide=True)
+    assert what in ("ok", "refused"), detail
+    assert what == "ok" or ("\n" not in detail and ": expected " in detail), detail
+
+
+def test_the_wide_cases_draw_every_field_of_the_file(tmp_path):
+    import tomllib
+
+    from node.scenario import SCHEMA
+
+    drawn, loaded = set(), 0
+    for i in range(300):
+        text = scenario_fuzz.wide_text(i)
+        for section, table in tomllib.loads(text).items():
+            if section != "faults":
+                drawn |= {(section, key) for key in table}
+        (tmp_path / "c.toml").write_text(text)
+        try:
+            load(str(tmp_path / "c.toml"))
+            loaded += 1
+        except ScenarioError:
+            pass
+    left = {(s, k) for s, checks in SCHEMA.items() for k in checks} - drawn
+    assert left == {("scenario", "name"), ("scenario", "description"), ("robots", "file"), ("tasks", "file"),
+                    ("chaos", "app")}, left  # (names, and files, which tests/test_scenario.py reads)
+    assert loaded > 150  # most files load: the study runs what it draws
