@@ -28,7 +28,7 @@ import os
 from pathlib import Path
 
 from node.radio import Rx
-from node.wire import ACTION_NAMES
+from node.wire import ACTION_NAMES, MAX_LOG_TIME_NS
 
 from . import summary as summary_mod
 from .log import Log, check_output
@@ -252,7 +252,7 @@ def _build(log: Log, ctx, kept: list | None, sc=None) -> dict[str, int]:
             node, entries = d
             for t, kind, senders in entries:
                 put("rx", node, {"node": node, "tick": t, "kind": Rx(kind).name.lower(), "senders": list(senders)},
-                    t * tick_ns)
+                    min(t * tick_ns, MAX_LOG_TIME_NS))
         else:
             put(m.topic, m.node, d, m.log_time_ns)
             if m.topic == "event":

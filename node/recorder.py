@@ -22,7 +22,7 @@ from mcap.writer import CompressionType, Writer
 
 from . import __version__
 from .scenario import Scenario
-from .wire import air_tick, decode_json, decode_rx, Malformed
+from .wire import MAX_LOG_TIME_NS, air_tick, decode_json, decode_rx, Malformed
 
 TOPICS = ("air", "rx", "event", "result")
 
@@ -93,7 +93,7 @@ class McapRecorder:
             tick = 0
         if not isinstance(tick, int) or isinstance(tick, bool):
             return 0
-        return min(max(0, tick) * self.tick_ns, (1 << 63) - 1)
+        return min(max(0, tick) * self.tick_ns, MAX_LOG_TIME_NS)
 
     def write(self, topic: str, node: int, data: bytes, publish_time_ns: int) -> None:
         if topic not in TOPICS:

@@ -37,6 +37,7 @@ VERSION = 1
 OFF, LISTEN, TX = 0, 1, 2
 ACTION_NAMES = {OFF: "off", LISTEN: "listen", TX: "tx"}
 HORIZON_END = (1 << 62)  # "covers every tick from here on": a node that has finished
+MAX_LOG_TIME_NS = (1 << 63) - 1  # the latest log time an MCAP reader takes (a tick's time is clamped to it)
 
 
 class Malformed(ValueError):
@@ -111,12 +112,24 @@ def encode_rx(node: int, entries: list[tuple[int, int, tuple[int, ...]]]) -> byt
     return _pack([VERSION, node, [[t, int(k), list(s)] for t, k, s in entries]])
 
 
+def _id(v: Any) -> bool:
+    return type(v) is int and 0 <= v < HORIZON_END
+
+
 def decode_rx(data: bytes) -> tuple[int, list[tuple[int, Rx, tuple[int, ...]]]]:
+    """A reception report; ticks, node and senders are integers from 0 (below HORIZON_END)."""
     try:
         ver, node, entries = msgpack.unpackb(data, raw=False)
-        if ver != VERSION:
-            raise ValueError("version")
-        return int(node), [(int(t), Rx(int(k)), tuple(int(x) for x in s)) for t, k, s in entries]
+        if ver != VERSION or not isinstance(entries, list):
+            raise ValueError("not a report of version 1")
+        out = []
+        for t, k, s in entries:
+            if not (_id(t) and type(k) is int and isinstance(s, list) and all(_id(x) for x in s)):
+                raise ValueError(f"entry {[t, k, s]!r} is not [tick, kind, [senders]] of integers from 0")
+            out.append((t, Rx(k), tuple(s)))
+        if not _id(node):
+            raise ValueError(f"node {node!r}")
+        return node, out
     except Exception as e:
         raise Malformed(f"bad reception report: {e}") from None
 

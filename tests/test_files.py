@@ -173,6 +173,28 @@ def test_report_and_export_draw_only_checked_messages(good, tmp_path):
         assert res.exit_code == 0, res.output
 
 
+@pytest.mark.parametrize("tick", [-1, 2 ** 61])
+def test_reception_reports_at_ticks_no_run_has_are_exported_or_skipped_not_a_crash(good, tmp_path, tick):
+    # a report at a negative tick (malformed: skipped) or far past the run (decodes: its log
+    # time is clamped to the latest an MCAP file holds); before, both stopped export-foxglove
+    # with an OverflowError
+    import msgpack
+
+    def far(m):
+        if m.topic != "rx":
+            return m.data
+        ver, node, entries = msgpack.unpackb(m.data)
+        return msgpack.packb([ver, node, [[tick, entries[0][1], entries[0][2]]] + entries[1:]])
+
+    src = _copy(good, tmp_path / "far.mcap", data=far)
+    res = _cli("export-foxglove", src, tmp_path / "out.mcap")
+    assert res.exit_code == 0 and res.exception is None, res.output
+    assert ("skipped" in res.output) == (tick < 0), res.output
+    assert _cli("report", src, "-o", tmp_path / "out.html").exit_code == 0
+    res = _cli("replay", src, "--verify")
+    assert res.exit_code == 1 and res.exception is None or isinstance(res.exception, SystemExit), res.output
+
+
 # --- sweep tables -------------------------------------------------------------------------------
 
 GRID = dict(strategies=["dbta"], patterns=["static"], tasks=[4], seeds=[1, 2], robots=4)

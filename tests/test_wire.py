@@ -168,6 +168,21 @@ def test_rx_report_round_trip_and_malformed():
             wire.decode_rx(bad)
 
 
+@pytest.mark.parametrize("report", [
+    [1, 4, [[-1, 1, [2]]]],  # a tick before the run (its log time would be negative)
+    [1, 4, [[wire.HORIZON_END, 1, []]]], [1, 4, [[2 ** 64 - 1, 1, []]]],
+    [1, 4, [[5.0, 1, []]]], [1, 4, [[True, 1, []]]], [1, 4, [[5, True, []]]], [1, 4, [[5, 1.0, []]]],
+    [1, 4, [[5, 1, [-2]]]], [1, 4, [[5, 1, [2.5]]]], [1, 4, [[5, 1, b"\x02"]]], [1, 4, [[5, 1, "2"]]],
+    [1, 4, [[5, 1, {2: 1}]]], [1, 4, {5: [1, []]}], [1, 4, b"\x05\x01"], [1, -4, [[5, 1, [2]]]],
+    [1, "4", [[5, 1, [2]]]], [1, 4, [[5, 1]]],
+])
+def test_a_reception_report_holds_integers_from_0_or_is_malformed(report):
+    # what a file or the bus could hold: never a negative tick, a float, a bool or bytes taken
+    # for ids (found: a negative tick in a log crashed export-foxglove)
+    with pytest.raises(Malformed):
+        wire.decode_rx(msgpack.packb(report))
+
+
 def test_json_records_round_trip_and_malformed():
     obj = {"node": 1, "kind": "off", "tick": 3}
     assert wire.decode_json(wire.encode_json(obj)) == obj
