@@ -9,6 +9,9 @@ the log holds under its name:
 
 - every frame it transmitted (tick, bytes, position, power): a frame the robot did not send, or
   one it sent differently, is a forgery or a fault;
+- the position and power of every record, listening or off too, against where the robot's
+  radio was at that tick (replay recomputes each reception from the listener's logged
+  position; record boundaries may differ between transports, positions at a tick may not);
 - every reception it reported (tick, outcome, senders);
 - every protocol event (round starts, ends, allocations...), in order;
 - its final result, field by field (fields describing the transport, such as how many
@@ -98,7 +101,8 @@ class Reexecution:
     processes: int = 0
     divergences: list[Divergence] = field(default_factory=list)
     results: dict[int, dict] = field(default_factory=dict)  # re-executed results of robots that finished
-    checked: dict[str, int] = field(default_factory=lambda: {"frames": 0, "receptions": 0, "events": 0, "results": 0})
+    checked: dict[str, int] = field(default_factory=lambda: {"frames": 0, "positions": 0, "receptions": 0, "events": 0,
+                                                             "results": 0})
     incomplete: list[str] = field(default_factory=list)  # robots the log let re-execute only in part
     foreign: set[int] = field(default_factory=set)  # log indices of records that do not follow on from their robot's others
     decoded: list = field(default_factory=list)  # every log message decoded (None: malformed), by index
@@ -290,10 +294,12 @@ class _Run:
         self.robot = Robot(sc, k, positions, neighbours)
         shim, drain = self.robot.shim, self.robot.shim.drain
         self.tx: list[tuple] = []
+        self.where: list[tuple] = []  # (tick, x, y, power) of every record: where the radio was from that tick
 
         def drained() -> list[AirRecord]:  # the robot's own records, before they are encoded
             recs = drain()
             self.tx += [(r.tick, r.frame, r.x_m, r.y_m, r.tx_power_dbm) for r in recs if r.action == TX]
+            self.where += [(r.tick, r.x_m, r.y_m, r.tx_power_dbm) for r in recs]
             return recs
 
         shim.drain = drained
@@ -453,6 +459,7 @@ class _Run:
             else:
                 what = f"the logged frame's position or power differs: {b[2:]} logged, {a[2:]} re-executed"
             self._flag(tick, what)
+        self._positions(upto)
         complete = robot.done and proc.finished
         self._prefix("reception", [e for e in self.rx if e[0] < upto], [e for e in proc.rx if e[0] < upto],
                      complete, lambda e: e[0], "receptions")
@@ -478,6 +485,22 @@ class _Run:
             if diffs:
                 self._flag(robot.shim.end_tick, f"the logged result differs from the re-executed one: "
                                                 f"{'; '.join(diffs[:3])}" + (" ..." if len(diffs) > 3 else ""))
+
+    def _positions(self, upto: int) -> None:
+        """Every logged record's position and power, listening or off too, against where the
+        re-executed robot's radio was at its tick (a function of the tick alone: record
+        boundaries may differ between transports, positions may not). Replay recomputes every
+        reception from the listener's logged position; this is what checks it."""
+        where = self.where
+        starts = [w[0] for w in where]
+        theirs = [r for r in self.proc.records if r.tick < upto]
+        self.out.checked["positions"] += len(theirs)
+        for r in theirs:
+            i = bisect.bisect_right(starts, r.tick) - 1
+            if i >= 0 and (r.x_m, r.y_m, r.tx_power_dbm) != where[i][1:]:
+                self._flag(r.tick, f"the logged record's position or power differs: {(r.x_m, r.y_m, r.tx_power_dbm)} "
+                                   f"logged, {where[i][1:]} re-executed")
+                return
 
     def _prefix(self, what, mine, theirs, complete, tick_of, counter) -> None:
         """``theirs`` (logged) must equal ``mine`` (re-executed), or be a prefix of it where the

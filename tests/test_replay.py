@@ -306,6 +306,34 @@ def test_a_frame_the_robot_never_sent_is_flagged(tmp_path):
     assert ours and ours[0].tick == done["tick"] and "did not send" in ours[0].what, [str(d) for d in v.divergences]
 
 
+@pytest.mark.parametrize("field, value", [("y_m", 2.0), ("tx_power_dbm", 1e-9)])
+def test_a_listening_record_moved_or_given_another_power_is_flagged(tmp_path, field, value):
+    # replay recomputes a reception from the listener's logged position: a listening record
+    # moved by 2 m changes no reception here (or by a denormal power), so only re-execution,
+    # which knows where the robot was at every tick, can tell (it checked frames alone before)
+    from node.wire import LISTEN, decode_air, encode_air
+
+    good = run(tmp_path, "g", path="scenarios/line.toml")
+    checked = replay.verify(good).reexecuted
+    assert checked["positions"] > checked["frames"] > 0  # (every record: listening ones too)
+    done = {}
+
+    def change(topic, node, data):
+        if topic == "air" and node == 4 and not done:
+            rec = decode_air(data)
+            if rec.action == LISTEN and rec.tick > 100:
+                done["tick"] = rec.tick
+                return encode_air(rec._replace(**{field: getattr(rec, field) + value}))
+        return data
+
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, change)
+    v = replay.verify(bad)
+    assert v.mismatches == [] and not v.ok
+    assert [(d.tick, d.node) for d in v.divergences] == [(done["tick"], 4)], [str(d) for d in v.divergences]
+    assert "position or power differs" in v.divergences[0].what
+
+
 def test_a_forged_result_is_flagged_and_the_summary_recomputed_from_what_the_robots_did(tmp_path):
     import json
 
