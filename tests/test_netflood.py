@@ -426,3 +426,52 @@ def test_asyn_dbta_counts_a_table_for_a_task_or_robot_the_run_lacks_and_drops_it
     assert flood.value == (good,)
     out = flood.finish_round(0, True, 10_000)  # (an unknown task given to robot 1 crashed here)
     assert out["bad_frames"] == 1 and out["allocation"] == {"2": 0}
+
+
+CANCELLED_FORWARD = """
+[scenario]
+seed = 7
+protocol = "netflood"
+[robots]
+count = 16
+layout = "explicit"
+positions_m = [[-35.89, -5.79], [-35.89, -5.79], [8.33, 3.53], [-11.35, -3.92], [38.32, 27.55], [-26.75, 23.94],
+               [-37.67, -41.68], [21.36, 39.98], [10.42, 24.58], [11.1, -5.62], [49.95, -39.32], [16.84, -43.94],
+               [32.48, 16.77], [14.98, 0.1], [-28.62, 24.62], [-24.85, 16.21]]
+[radio]
+range_m = 1000000.0
+interference_range_m = 1000000.0
+tx_power_dbm = 20.0
+shadowing_sigma_db = 6.0
+ci_loss_per_extra_tx = 0.1
+loss_prob = 0.1
+[netflood]
+interval_ms = 1000
+hops_max = 2
+max_backoffs = 16
+[tasks]
+pattern = "spiking"
+count = 2
+[allocation]
+strategy = "dbta5"
+max_rounds = 1
+speed_mps = 5.0
+rule = "all_wins"
+"""
+
+
+def test_a_forward_cancelled_by_a_packet_heard_does_not_put_the_radio_off_late(tmp_path):
+    # everyone in range, two hops: robots hold a forward due far ahead and promise up to it;
+    # another robot's copy cancels it (ipolite), and the radio must still go off quiet_ms after
+    # the last activity. It went off at the end of the promise instead, when the promise could
+    # reach further: re-execution (fed far ahead) turned robots off up to 600 ticks later than
+    # the run did (found by analysis.scenario_fuzz --wide, recorded and verified)
+    from analysis import replay
+    from node.launcher import RunOptions, launch
+    from node.scenario import parse
+
+    sc = parse(CANCELLED_FORWARD, str(tmp_path / "cancelled.toml"))
+    launch(sc, RunOptions(out=tmp_path / "run", transport="inproc"))
+    v = replay.verify(tmp_path / "run" / "run.mcap")
+    assert v.ok and v.reexecuted["processes"] == 16, ([str(d) for d in v.divergences[:3]], v.metric_diffs[:3])
+    assert v.reexecuted["events"] > 16
