@@ -1,6 +1,7 @@
 """Random scenario files, run in process: crashes and broken promises.
 
-``python -m analysis.scenario_fuzz [--cases 400] [--first 0] [--perfect | --wide] [--zenoh] [--keep DIR]`` writes
+``python -m analysis.scenario_fuzz [--cases 400] [--first 0] [--perfect | --wide] [--zenoh] [--verify]
+[--keep DIR]`` writes
 one random scenario file per case (1-12 robots on a grid, a line or explicit positions; UDG or
 log-distance radios, shadowing, frame loss, moving radios; Chaos with every strategy and plain
 Chaos, or netflood; odd Chaos parameters, membership settings, kills, restarts and partitions),
@@ -15,6 +16,10 @@ loads it as ``mrta run`` would and runs it in process. It reports:
   slots, Chaos's own timeouts; fleets whose radios do not form one network are skipped), every case with tasks done twice, lost
   or left unallocated, for a person to look at: on a perfect channel they come from rounds
   that complete at some robots and not at others.
+
+``--verify`` records each run and checks its log as a user would: ``replay --verify`` must
+pass (every reception recomputed, every robot re-executed from its neighbours' records), and
+the report and the Foxglove export must be written ("unverified" otherwise).
 
 ``--wide`` draws other files (:func:`wide_text`): up to 16 robots, every field of every
 section now and then, at the ends of its range too, and up to three faults. What it checks is
@@ -38,12 +43,11 @@ from __future__ import annotations
 import argparse
 import json
 import random
-import sys
 import tempfile
 import traceback
 from pathlib import Path
 
-from .studies import count
+from .studies import cases, count
 
 STRATEGIES = ("dbta", "dbta", "ibta", "aata", "pdbta", "rdbta", "none")
 
@@ -277,9 +281,25 @@ def over_zenoh(sc, inproc: dict, folder: Path) -> str:
     return ", ".join(f"{k} {inproc.get(k)} in process, {z.get(k)} over zenoh" for k in SAME if z.get(k) != inproc.get(k))
 
 
-def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False, wide: bool = False) -> tuple[str, str]:
+def recorded(run: Path) -> str:
+    """What is wrong with the log in ``run`` ("" if nothing): ``replay --verify`` must pass
+    (every reception recomputed, every robot re-executed), and the report and the Foxglove
+    export must be written."""
+    from . import foxglove, replay, report
+
+    v = replay.verify(run / "run.mcap")
+    if not v.ok:
+        said = [str(x) for x in (*v.mismatches[:2], *v.divergences[:2], *v.metric_diffs[:2], *v.problems[:2])]
+        return f"replay --verify fails: {'; '.join(said)}"
+    report.write(run / "run.mcap", run / "report.html")
+    foxglove.export(run / "run.mcap", run / "foxglove.mcap")
+    return ""
+
+
+def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False, wide: bool = False,
+          verify: bool = False) -> tuple[str, str]:
     """(outcome, detail) of case ``i``: "refused", "crash", "disagree", "split" (``perfect``: not
-    one network), "suspect", "differs" (``zenoh``) or "ok"."""
+    one network), "suspect", "differs" (``zenoh``), "unverified" (``verify``) or "ok"."""
     from node.launcher import RunOptions, launch
     from node.scenario import ScenarioError, load
 
@@ -290,9 +310,17 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False, wide
     except ScenarioError as e:
         return "refused", str(e)
     try:
-        s = launch(sc, RunOptions(transport="inproc", record=False))
+        run = folder / f"case{i}-run"
+        s = launch(sc, RunOptions(transport="inproc", record=verify, out=run))  # (written only if verify)
     except Exception:  # noqa: BLE001 - any crash is the finding
         return "crash", traceback.format_exc()
+    if verify:
+        try:
+            wrong = recorded(run)
+        except Exception:  # noqa: BLE001 - a log tool that fails on a run's own log is the finding
+            return "crash", "reading the log: " + traceback.format_exc()
+        if wrong:
+            return "unverified", wrong
     compared = zenoh and sc.protocol == "chaos" and sc.n <= 7 and sc.chaos.rounds <= 30
     same = SAME_OVER_ZENOH if compared else ""
     if compared:
@@ -321,25 +349,27 @@ def main(argv: list[str] | None = None) -> int:
     kind = ap.add_mutually_exclusive_group()
     kind.add_argument("--perfect", action="store_true", help="perfect channels, no faults: list lost or doubled tasks")
     kind.add_argument("--wide", action="store_true", help="every field of the scenario file, at its limits too")
+    ap.add_argument("--verify", action="store_true",
+                    help="record each run, verify its log (replay --verify), write its report and Foxglove export")
     ap.add_argument("--zenoh", action="store_true", help="also run small Chaos cases over Zenoh and compare")
     ap.add_argument("--keep", type=Path, help="write the case files here (default: a temporary folder)")
     args = ap.parse_args(argv)
-    tally: dict[str, int] = {}
+    compared = []
+
+    def one(i: int) -> tuple[str, str]:
+        what, detail = check(i, folder, args.perfect, args.zenoh, args.wide, args.verify)
+        if detail == SAME_OVER_ZENOH:
+            compared.append(i)
+        return what, detail
+
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
-        for i in range(args.first, args.first + args.cases):
-            what, detail = check(i, folder, args.perfect, args.zenoh, args.wide)
-            tally[what] = tally.get(what, 0) + 1
-            if detail == SAME_OVER_ZENOH:
-                tally[f"ok ({SAME_OVER_ZENOH})"] = tally.get(f"ok ({SAME_OVER_ZENOH})", 0) + 1
-            if what not in ("ok", "refused", "split"):
-                print(f"case {i} ({folder / f'case{i}.toml'}): {what}: {detail}", flush=True)
-            done = i - args.first + 1
-            if done % 25 == 0 or done == args.cases:
-                print(f"... {done} of {args.cases} cases", file=sys.stderr, flush=True)
-    print(", ".join(f"{k} {v}" for k, v in sorted(tally.items())))
-    return 1 if tally.get("crash") or tally.get("disagree") or tally.get("differs") else 0
+        tally = cases(args.first, args.cases, one, lambda what: what not in ("ok", "refused", "split"),
+                      lambda i: folder / f"case{i}.toml")
+    if args.zenoh:
+        print(f"{len(compared)} of the ok cases ran over zenoh too, with the same rows and metrics")
+    return 1 if tally.get("crash") or tally.get("disagree") or tally.get("differs") or tally.get("unverified") else 0
 
 
 if __name__ == "__main__":

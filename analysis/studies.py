@@ -48,6 +48,23 @@ def counts(text: str) -> list[int]:
     return out
 
 
+def cases(first: int, n: int, check: Callable[[int], tuple[str, str]], listed: Callable[[str], bool],
+          where: Callable[[int], object]) -> dict[str, int]:
+    """Cases ``first`` .. ``first + n - 1`` of a random search: ``check(i)`` gives (outcome,
+    detail); those ``listed`` are printed with ``where(i)`` (the case's file), progress goes to
+    stderr every 25, and the tally of outcomes is returned (and printed, one line)."""
+    tally: dict[str, int] = {}
+    for i in range(first, first + n):
+        what, detail = check(i)
+        tally[what] = tally.get(what, 0) + 1
+        if listed(what):
+            print(f"case {i} ({where(i)}): {what}: {detail}", flush=True)
+        if (i - first + 1) % 25 == 0 or i - first + 1 == n:
+            print(f"... {i - first + 1} of {n} cases", file=sys.stderr, flush=True)
+    print(", ".join(f"{k} {v}" for k, v in sorted(tally.items())))
+    return tally
+
+
 def run(main: Callable[[], int | None]) -> None:
     """Run a study's ``main``: its exit code, or one line and exit 2 for a scenario, option or
     file it cannot use (exit 1 for a file or folder the system refuses)."""

@@ -377,6 +377,9 @@ def test_a_recorder_never_writes_over_a_log(tmp_path):
     ("agreement_study", ["--cases", "1", "--strategies", "bogus"], "allocation.strategy: expected one of"),
     ("paper_table", ["--pattern", "bogus"], "--pattern: expected one of static, spiking, continuous"),
     ("hostile", ["--robots", "0"], "--robots: expected an integer in 1..4096"),
+    ("scenario_fuzz", ["--wide", "--perfect"], "not allowed with argument"),
+    ("log_fuzz", ["--cases", "0"], "--cases: expected an integer in 1..1000000"),
+    ("log_fuzz", ["--log", "/nonexistent-mrta/run.mcap"], "--log: /nonexistent-mrta/run.mcap: no such file"),
 ])
 def test_the_study_scripts_refuse_bad_options_in_one_line(study, args, says):
     import sys

@@ -105,3 +105,39 @@ def test_the_wide_cases_draw_every_field_of_the_file(tmp_path):
     assert left == {("scenario", "name"), ("scenario", "description"), ("robots", "file"), ("tasks", "file"),
                     ("chaos", "app")}, left  # (names, and files, which tests/test_scenario.py reads)
     assert loaded > 150  # most files load: the study runs what it draws
+
+
+# --- run logs with messages changed at random (analysis.log_fuzz) ------------------------------
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    from node.launcher import RunOptions, launch
+
+    out = tmp_path_factory.mktemp("logfuzz") / "base"
+    launch(load("scenarios/line.toml").with_overrides(strategy="dbta", tasks=3, robots=4),
+           RunOptions(out=out, transport="inproc"))
+    return out / "run.mcap"
+
+
+@pytest.mark.parametrize("i", range(10))
+def test_a_log_with_messages_changed_is_flagged_or_read_without_a_crash(i, small_log, tmp_path):
+    from analysis import log_fuzz
+
+    what, detail = log_fuzz.check(i, small_log, tmp_path)
+    assert what in ("flagged", "inert", "unchecked"), detail
+
+
+def test_what_the_log_study_counts_as_inert_or_unchecked():
+    from analysis.log_fuzz import inert, unchecked
+    from node.wire import LISTEN, OFF, AirRecord, encode_air
+
+    rec = AirRecord(2, 40, 41, LISTEN, None, 20.0, 0.0, 0.0)
+    air = encode_air(rec)
+    as_int = air[:-9] + b"\x00"  # (the power 0.0 written as the integer 0)
+    assert inert([("air/2", air, as_int)]) and unchecked([("air/2", air, as_int)])
+    off = encode_air(rec._replace(action=OFF))  # (listening or not: the reception reports say)
+    assert not inert([("air/2", air, off)]) and unchecked([("air/2", air, off)])
+    moved = encode_air(rec._replace(y_m=2.0))  # (replay --verify must flag this one)
+    assert not unchecked([("air/2", air, moved)]) and not unchecked([("air/2", air, off), ("air/2", air, moved)])
+    assert not unchecked([("metadata run.overrides", b"{}", b"[]")])
+    assert unchecked([("metadata run.transport", b"zenoh", b"nan")])
