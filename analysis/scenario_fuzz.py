@@ -19,7 +19,8 @@ loads it as ``mrta run`` would and runs it in process. It reports:
 
 ``--verify`` records each run and checks its log as a user would: ``replay --verify`` must
 pass (every reception recomputed, every robot re-executed from its neighbours' records), and
-the report and the Foxglove export must be written ("unverified" otherwise).
+the report and the Foxglove export must be written ("unverified" otherwise); with ``--zenoh``,
+the log of the run over Zenoh too.
 
 ``--wide`` draws other files (:func:`wide_text`): up to 16 robots, every field of every
 section now and then, at the ends of its range too, and up to three faults. What it checks is
@@ -326,10 +327,13 @@ def check(i: int, folder: Path, perfect: bool = False, zenoh: bool = False, wide
     if compared:
         try:
             diff = over_zenoh(sc, s, folder / f"case{i}")
+            wrong = recorded(folder / f"case{i}" / "zenoh") if verify else ""
         except Exception:  # noqa: BLE001 - a run that fails over Zenoh is the finding
             return "crash", "over zenoh: " + traceback.format_exc()
         if diff:
             return "differs", diff
+        if wrong:
+            return "unverified", "over zenoh: " + wrong
     if sc.allocation.strategy == "none" or sc.protocol != "chaos":
         return "ok", same
     if s.get("rounds_disagreeing"):
