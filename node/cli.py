@@ -361,8 +361,9 @@ def replay(
             console.print(f"  ... and {len(v.mismatches) - 50} more")
         rx = v.reexecuted
         console.print(f"re-execution of {rx.get('processes', 0)} robot processes: {rx.get('frames', 0)} frames, "
-                      f"{rx.get('positions', 0)} record positions, {rx.get('receptions', 0)} receptions, {rx.get('events', 0)} events and "
-                      f"{rx.get('results', 0)} results checked; {len(v.divergences)} robots diverge")
+                      f"{rx.get('positions', 0)} record positions, {rx.get('receptions', 0)} receptions, "
+                      f"{rx.get('events', 0)} events and {rx.get('results', 0)} results checked; "
+                      f"{len(v.divergences)} robots diverge")
         for d in v.divergences[:50]:
             console.print(f"  [red]diverges[/] {d}")
         for why in v.incomplete[:20]:
