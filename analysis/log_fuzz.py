@@ -24,7 +24,7 @@ process), so no re-executed record need start at a logged one's tick.
 Case ``i`` is the same copy on every machine for the same log (its changes are seeded with
 ``i``). Found with it on 2026-12-23: a reception report at a negative tick crashed
 export-foxglove, and listening records moved or given another power verified clean
-(docs/findings.md, "Run logs with messages changed at random").
+(docs/security.md, "Files and options", the fifth review).
 """
 
 from __future__ import annotations
