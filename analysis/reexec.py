@@ -450,9 +450,9 @@ class _Run:
         self.out.checked["frames"] += len(theirs)
         if mine != theirs:
             _i, a, b, tick = _first_difference(mine, theirs, lambda t: t[0])
-            if b is None or (a is not None and a[0] > b[0]):
+            if a is None or (b is not None and b[0] < a[0]):  # (a None: the robot sent no more)
                 what = f"the log holds a frame the robot did not send ({len(b[1])} bytes)"
-            elif a is None or a[0] < b[0]:
+            elif b is None or a[0] < b[0]:  # (b None: the log holds no more)
                 what = f"the robot sent a frame the log does not hold ({len(a[1])} bytes)"
             elif a[1] != b[1]:
                 what = f"the logged frame differs from the one the robot sent (bytes {_first_diff(a[1], b[1])})"

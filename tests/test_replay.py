@@ -334,6 +334,31 @@ def test_a_listening_record_moved_or_given_another_power_is_flagged(tmp_path, fi
     assert "position or power differs" in v.divergences[0].what
 
 
+def test_a_robots_last_frame_missing_from_the_log_is_flagged(tmp_path):
+    # where the logged frames end before the re-executed ones: re-execution named the missing
+    # frame from the wrong side and crashed (TypeError) instead of flagging it (found by
+    # analysis.log_fuzz on an AATA log)
+    from node.wire import LISTEN, TX, decode_air, encode_air
+
+    good = run(tmp_path, "g", path="scenarios/line.toml")
+    last_tx = max(r.tick for r in (decode_air(m.data) for m in Log.read(good).messages if m.topic == "air"
+                                   and m.node == 3) if r.action == TX)
+
+    def change(topic, node, data):
+        if topic == "air" and node == 3:
+            rec = decode_air(data)
+            if rec.tick == last_tx:
+                return encode_air(rec._replace(action=LISTEN, frame=None))
+        return data
+
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, change)
+    v = replay.verify(bad)
+    ours = [d for d in v.divergences if d.node == 3]
+    assert ours and ours[0].tick == last_tx and "the robot sent a frame the log does not hold" in ours[0].what, \
+        [str(d) for d in v.divergences]
+
+
 def test_a_forged_result_is_flagged_and_the_summary_recomputed_from_what_the_robots_did(tmp_path):
     import json
 
