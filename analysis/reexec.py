@@ -282,15 +282,15 @@ def _robots(nodes, shared=None) -> Reexecution:
             out.processes += 1
             last = i == len(procs[k]) - 1
             _Run(sc, k, p, sources, positions, neighbours, out, truncated,
-                 results.get(k, []) if last else []).go()
+                 results.get(k, []) if last else [], last).go()
     return out
 
 
 class _Run:
     def __init__(self, sc, k, proc: Process, sources, positions, neighbours, out: Reexecution, truncated: bool,
-                 recorded_results: list[dict]):
+                 recorded_results: list[dict], last: bool = True):
         self.sc, self.k, self.proc, self.out, self.truncated = sc, k, proc, out, truncated
-        self.recorded_results = recorded_results
+        self.recorded_results, self.last = recorded_results, last  # (last: the robot's last process)
         self.robot = Robot(sc, k, positions, neighbours)
         shim, drain = self.robot.shim, self.robot.shim.drain
         self.tx: list[tuple] = []
@@ -473,6 +473,12 @@ class _Run:
             self.out.results[k] = {**self.result, **{f: kept[f] for f in TRANSPORT_FIELDS if f in kept}}
         from .replay import _compare  # (replay imports this module)
 
+        if self.result is not None and complete and self.last and not self.recorded_results:
+            why = "the robot finished, and the log holds no result of it (removed, or one that does not decode)"
+            if self.truncated:
+                self.out.incomplete.append(f"robot {k}: {why} (the log ends early)")
+            else:
+                self._flag(robot.shim.end_tick, why)
         for r in self.recorded_results:
             self.out.checked["results"] += 1
             if self.result is None:

@@ -359,6 +359,17 @@ def test_a_robots_last_frame_missing_from_the_log_is_flagged(tmp_path):
         [str(d) for d in v.divergences]
 
 
+def test_a_result_missing_from_the_log_of_a_robot_that_finished_is_flagged(tmp_path):
+    # a robot's result replaced by JSON that is not one (dropped as malformed): the summary
+    # is recomputed from the re-executed result, so nothing else showed it (analysis.log_fuzz)
+    good = run(tmp_path, "g", path="scenarios/line.toml")
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, lambda topic, node, data: b"Infinity" if topic == "result" and node == 2 else data)
+    v = replay.verify(bad)
+    assert [(d.node, "holds no result" in d.what) for d in v.divergences] == [(2, True)], [str(d) for d in v.divergences]
+    assert replay.verify(good).ok
+
+
 def test_a_forged_result_is_flagged_and_the_summary_recomputed_from_what_the_robots_did(tmp_path):
     import json
 
