@@ -281,7 +281,7 @@ class Netflood:
                 until = min(until, q.due)
         if tick + 1 < next_round:
             until = min(until, next_round - 1)
-        if idle or (self.mac is None and self.own is None and not self.macq):
+        if self.mac is None and self.own is None and not self.macq:
             # idle, or idle but for a forward that a packet heard would cancel (ipolite): then
             # the radio goes off by itself at goes_quiet (never sooner than now, receptions
             # only put it off), however far the shim could have let the node promise
