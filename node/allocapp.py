@@ -376,7 +376,7 @@ class DbtaApp(_Allocating):
         self.i = self.cfg.i
         self.max_priority = self.i  # Algorithm 2 looks at priorities 1..i
         # a packet holds at least i entries: more frames per slot when one frame holds fewer
-        self.frames_per_slot = -(-self.i // self.layout.entries_per_frame)
+        self.frames_per_slot = self.cfg.packet_frames
         self._fps = self.frames_per_slot
         self.capacity = self.layout.entries_per_frame * self.frames_per_slot
         self.dynamic = self.cfg.kind != "ibta"

@@ -68,6 +68,14 @@ class AllocConfig:
             return int(self.strategy[5:]) if len(self.strategy) > 5 else PDBTA_BIDS
         return self.bids
 
+    @property
+    def packet_frames(self) -> int:
+        """Frames a DBTA_i (IBTA, PDBTA, RDBTA) packet takes: at least i entries, more than one
+        frame of some layouts holds."""
+        from .alloc import LAYOUTS
+
+        return -(-self.i // LAYOUTS[self.layout].entries_per_frame)
+
 
 class ScenarioError(ValueError):
     """A scenario that cannot be used: names the file, the field and what was expected."""
@@ -579,14 +587,9 @@ def _check_cross(s: Scenario) -> None:
 
 
 def frames_per_packet(s: Scenario) -> int:
-    """Frames (one a tick) that a Chaos packet of the scenario's application takes: DBTA_i
-    sends at least i entries a packet, more than one frame of some layouts holds
-    (node.allocapp.DbtaApp.frames_per_slot)."""
-    if s.chaos.app != "alloc" or s.allocation.kind == "aata":
-        return 1
-    from .alloc import LAYOUTS
-
-    return -(-s.allocation.i // LAYOUTS[s.allocation.layout].entries_per_frame)
+    """Frames (one a tick) that a Chaos packet of the scenario's application takes: one, or
+    :attr:`AllocConfig.packet_frames` for the DBTA family."""
+    return 1 if s.chaos.app != "alloc" or s.allocation.kind == "aata" else s.allocation.packet_frames
 
 
 def largest_frame(s: Scenario, n: int | None = None) -> int:
