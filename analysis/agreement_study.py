@@ -12,6 +12,8 @@ and 50 % of frames lost; ``--dynamic`` its continuous and spiking patterns (seed
 per run, or the means per strategy. ``--frames`` runs packets of several frames (the 2-entry
 ``2x103`` layout, 25 robots, 40 tasks, static and continuous, seeds 1-3) with 0, 10 and 30 % of
 frames lost, for the strategies given (``dbta3,dbta5`` if none): a row per run.
+``--confirm-rounds N`` sets AATA's confirm rounds (0: the paper's AATA, which allocates on the
+pages each robot completed).
 """
 
 from __future__ import annotations
@@ -34,9 +36,10 @@ QUALITY = ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "ro
 
 
 def one(strategy: str, pattern: str, seed: int, tasks: int, robots: int | None = None, loss: float = 0.0,
-        keys: tuple[str, ...] = QUALITY, layout: str | None = None, watch: bool = False) -> dict:
+        keys: tuple[str, ...] = QUALITY, layout: str | None = None, watch: bool = False,
+        confirm_rounds: int | None = None) -> dict:
     """One in-process run of ``scenarios/paper-<pattern>.toml``, without watch rounds unless
-    ``watch``: ``keys`` of its summary."""
+    ``watch``: ``keys`` of its summary. ``confirm_rounds``: AATA's (the scenario's if None)."""
     from node.launcher import RunOptions, launch
     from node.scenario import load
 
@@ -46,18 +49,20 @@ def one(strategy: str, pattern: str, seed: int, tasks: int, robots: int | None =
         sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0))
     if layout:
         sc = replace(sc, allocation=replace(sc.allocation, layout=layout))
+    if confirm_rounds is not None:
+        sc = replace(sc, allocation=replace(sc.allocation, confirm_rounds=confirm_rounds))
     if loss:
         sc = replace(sc, radio=replace(sc.radio, loss_prob=loss))
     s = launch(sc, RunOptions(transport="inproc", record=False))
     return {k: s[k] for k in keys}
 
 
-def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str) -> dict:
-    return one(strategy, pattern, seed, tasks, robots, keys=AGREEMENT)
+def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str, confirm_rounds: int | None = None) -> dict:
+    return one(strategy, pattern, seed, tasks, robots, keys=AGREEMENT, confirm_rounds=confirm_rounds)
 
 
-def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0) -> dict:
-    return one(strategy, pattern, seed, 140, loss=loss)
+def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0, confirm_rounds: int | None = None) -> dict:
+    return one(strategy, pattern, seed, 140, loss=loss, confirm_rounds=confirm_rounds)
 
 
 FRAMES = ("rounds_disagreeing", "conflicts", "tasks_lost", "unallocated", "tasks_completed", "makespan_s",
@@ -78,7 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lossy", action="store_true", help="the 25-robot static setup with frames lost")
     ap.add_argument("--dynamic", action="store_true", help="the 25-robot continuous and spiking patterns")
     ap.add_argument("--frames", action="store_true", help="packets of several frames (2x103), 0-30 %% loss")
+    ap.add_argument("--confirm-rounds", type=count(0, 10), default=None,
+                    help="AATA's confirm rounds (default: the scenario's, 2; 0: the paper's AATA)")
     args = ap.parse_args(argv)
+    cr = args.confirm_rounds
     if args.frames:
         strategies = args.strategies if args.strategies != ap.get_default("strategies") else "dbta3,dbta5"
         for strategy in strategies.split(","):
@@ -92,12 +100,13 @@ def main(argv: list[str] | None = None) -> int:
         for loss in (0.1, 0.3, 0.5):
             for strategy in args.strategies.split(","):
                 for seed in (1, 2, 3):
-                    print(f"loss {loss} {strategy} seed {seed}: {paper(strategy, 'static', seed, loss)}", flush=True)
+                    print(f"loss {loss} {strategy} seed {seed}: {paper(strategy, 'static', seed, loss, cr)}",
+                          flush=True)
         return 0
     if args.dynamic:
         for pattern in ("continuous", "spiking"):
             for strategy in args.strategies.split(","):
-                runs = [paper(strategy, pattern, seed) for seed in (1, 2, 3)]
+                runs = [paper(strategy, pattern, seed, confirm_rounds=cr) for seed in (1, 2, 3)]
                 mean = {k: round(sum(r[k] for r in runs) / len(runs), 1) for k in runs[0]}
                 print(f"{pattern} {strategy}: {mean}", flush=True)
         return 0
@@ -105,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     for strategy in args.strategies.split(","):
         bad = []
         for c in todo:
-            m = run(strategy, *c)
+            m = run(strategy, *c, confirm_rounds=cr)
             if m["conflicts"] or m["duplicated_tasks"] or m["tasks_lost"] or m["unallocated"] or \
                     m["tasks_completed"] != c[1] or m["rounds_disagreeing"]:
                 bad.append((c, m))

@@ -149,7 +149,7 @@ NETFLOOD_FIELDS = (("interval_ms", 1, 60_000, [200, 1000, 2000]), ("hops_max", 1
                    ("spread_ms", 0, 60_000, [0, 50, 500]), ("quiet_ms", 1, 60_000, [100, 1000]))
 ALLOCATION_FIELDS = (("speed_mps", 0.001, 1000, [0.5, 1.0, 5.0]), ("repool_rounds", 1, 1000, [1, 3]),
                      ("passes", 1, 8, [1, 2]), ("refine_iterations", 0, 100_000, [0, 10, 500]),
-                     ("initiator_bids", 1, 5, [1, 3]))
+                     ("initiator_bids", 1, 5, [1, 3]), ("confirm_rounds", 0, 10, [0, 1, 2]))
 MEMBERSHIP_FIELDS = (("suspect_rounds", 1, 1000, [1, 2, 3]), ("isolation_rounds", 1, 1000, [1, 3, 5]),
                      ("watch_every_rounds", 0, 100_000, [0, 1, 4]))
 

@@ -12,9 +12,11 @@ start). When the robot's radio goes off for the round it allocates from the tabl
 AATA shares every robot's bids for every task of an *epoch* (the tasks unallocated when the
 epoch starts) all-to-all: one page of tasks per Chaos round, as many as fit one frame for all
 robots, then every robot runs the same centralized min-completion-time greedy on the matrix it
-collected from the pages whose round it completed in a view holding all of its current
-view's members (with membership on; other pages are left to the next epoch), among the
-members of its view. A robot whose view of the matrix or table is incomplete (lost frames) allocates on
+collected, among the members of its view. With membership on, that matrix holds only the pages
+every member completed: ``confirm_rounds`` (2) rounds after the epoch's last page AND every
+robot's bitmap of the pages it completed, so that robots that completed different pages still
+allocate the same (other pages are left to the next epoch). Without membership, or where those
+rounds fail, a robot whose view of the matrix or table is incomplete (lost frames) allocates on
 what it has: the resulting conflicts are measured by the summary, not hidden.
 
 The executor moves the robot through its queue in virtual time: a task starts when the robot is
@@ -814,6 +816,17 @@ class AataApp(_Allocating):
         self.page_view: dict[int, int] = {}  # task -> the view its page completed in
         self._looked_us: int | None = None  # when this robot last looked for tasks to start an epoch on
         self._born_us = 0  # when this life began (a later life: the tasks before are not its own)
+        # agreement on an epoch's pages (see _finish_confirm): confirm rounds after the last page,
+        # in which the value is the AND of every robot's bitmap of the pages it completed (none
+        # without membership: the original Chaos, in which every robot allocates on what it has)
+        self.confirm_rounds = self.cfg.confirm_rounds if scenario.membership.enabled else 0
+        self._value_bytes = 2 * n * self.per_page  # a page's rows; a confirm round's bitmap too
+        self.max_pages = 8 * (self._value_bytes - 4) if self.confirm_rounds else None  # (4: the epoch's tag)
+        self.agreed: int | None = None  # the pages every robot completed, once a confirm round said so
+        self._tag = b""  # the running epoch's (see _epoch_tag)
+        self._left_agreed = False  # the epoch just ended on a confirm round: what it left out goes on now
+        self._confirm_view = 0  # the view of the epoch's first confirm round: whom it allocates among
+        self._heard_pages = 0  # the AND of this epoch's confirm rounds' values so far
 
     # no round after a failed watch round (see _Allocating.watching): a robot that joins an
     # epoch's page round with a watch frame fails it for everyone, and AATA allocates only on
@@ -826,8 +839,31 @@ class AataApp(_Allocating):
     def pending(self) -> bool:
         return bool(self.epoch)
 
-    def _page_tasks(self) -> list[int]:
-        return self.epoch[self.page * self.per_page:(self.page + 1) * self.per_page]
+    def _pages(self) -> int:
+        return -(-len(self.epoch) // self.per_page)
+
+    def _page_tasks(self, page: int | None = None) -> list[int]:
+        p = self.page if page is None else page
+        return self.epoch[p * self.per_page:(p + 1) * self.per_page]
+
+    def _confirming(self) -> bool:
+        """The running round is one of the epoch's confirm rounds (after its last page)."""
+        return bool(self.epoch) and self.page >= self._pages()
+
+    def _completed_pages(self) -> int:
+        """A bitmap of the epoch's pages whose round this robot completed in a view holding all
+        the members of its first confirm round's view (the pages it can allocate on, and its
+        contribution to a confirm round)."""
+        bits = 0
+        for p in range(self._pages()):
+            if all(t in self.page_view and not self._confirm_view & ~self.page_view[t] for t in self._page_tasks(p)):
+                bits |= 1 << p
+        return bits
+
+    def _epoch_tag(self) -> bytes:
+        """4 bytes naming the epoch's tasks, at the end of a confirm frame: robots whose epochs
+        hold different tasks do not AND their bitmaps (their confirm rounds fail instead)."""
+        return self._tag
 
     def available(self, now_us: int) -> list[Task]:
         # a robot restarted with no memory cannot know who holds the tasks that arrived before
@@ -846,36 +882,52 @@ class AataApp(_Allocating):
             since = self._looked_us if self._looked_us is not None else now_us - 1
             self._looked_us = now_us
             fresh = any(t.arrival_us > since for t in ts)
-            if ts and not fresh and now_us >= self.last_arrival_us and self.watch_enabled() and not self.watch_round(r):
-                # after the last arrival only tasks re-pooled by this robot can show up: start
-                # their epoch on a watch round, when everyone else who re-pooled them is on too
-                # (the last arrivals themselves go now: waiting for a watch round for them made
-                # the watch rounds change the metrics)
+            agreed, self._left_agreed = self._left_agreed, False
+            if ts and not fresh and not agreed and now_us >= self.last_arrival_us and self.watch_enabled() \
+                    and not self.watch_round(r):
+                # after the last arrival only tasks re-pooled by this robot can show up (or the
+                # pages its last epoch left out without a confirm round): start their epoch on a
+                # watch round, when everyone else who re-pooled them is on too (the last arrivals
+                # themselves go now: waiting for a watch round for them made the watch rounds
+                # change the metrics; so do the pages a confirm round left out, which every robot
+                # that completed it left out too)
                 ts = []
             if not ts:
                 self._watch = self.watching(r, now_us)
                 return self._watch
+            if self.max_pages is not None:  # (a confirm round's bitmap names at most max_pages)
+                ts = ts[:self.max_pages * self.per_page]
             self.epoch, self.page, self.matrix, self.page_view = [t.id for t in ts], 0, {}, {}
+            self.agreed = None
+            self._tag = (rng.mix64("aata-epoch", len(self.epoch), *self.epoch) & 0xFFFFFFFF).to_bytes(4, "little")
             self._my_bids = {t: b for b, t in self.prefs(now_us, ts)}
         return True
 
     def finished(self, now_us: int) -> bool:
         return super().finished(now_us) and not self.watch_enabled()
 
-    def initial(self, r: int, now_us: int) -> tuple:
+    def initial(self, r: int, now_us: int) -> Any:
+        if self._confirming():
+            if self.page == self._pages():
+                self._confirm_view = self.view
+            return self._completed_pages()
         row = [0] * (self.n * self.per_page)
         for k, t in enumerate(self._page_tasks()):
             row[self.node * self.per_page + k] = self._my_bids.get(t, 0)
         return tuple(row)
 
-    def merge(self, local: tuple, received: tuple) -> tuple:
+    def merge(self, local: Any, received: Any) -> Any:
+        if isinstance(local, int):  # a confirm round: the pages everyone heard so far completed
+            return local & received
         return tuple(a if a >= b else b for a, b in zip(local, received))
 
-    def finish(self, r: int, value: tuple, complete: bool, now_us: int) -> dict:
-        # robots may sit out from the next round on: after the epoch's last page, and at any time
-        # after the last arrival (a robot with nothing left to allocate runs no epoch)
+    def finish(self, r: int, value: Any, complete: bool, now_us: int) -> dict:
+        if self._confirming():
+            return self._finish_confirm(r, value, complete, now_us)
+        # robots may sit out from the next round on: after the epoch's last round, and at any
+        # time after the last arrival (a robot with nothing left to allocate runs no epoch)
         self._note_quiet(self._watch or now_us >= self.last_arrival_us
-                         or (self.page + 1) * self.per_page >= len(self.epoch))
+                         or (not self.confirm_rounds and (self.page + 1) * self.per_page >= len(self.epoch)))
         page = self._page_tasks()
         # only a complete page is the same at every robot that completed it; a page lost to a
         # death or a split (nobody completes) is left out of the epoch, for the next one
@@ -890,46 +942,109 @@ class AataApp(_Allocating):
         if self._watch:  # a watch round carries no page
             return {"value": None, "watch": True}
         self.page += 1
-        out: dict[str, Any] = {"value": None, "page": self.page - 1, "pages": -(-len(self.epoch) // self.per_page)}
-        if self.page * self.per_page >= len(self.epoch):
-            pos = {t.id: (t.x_m, t.y_m) for t in self.tasks}
-            # the epoch survives membership changes: robots that left since are not given tasks
-            members = {k: row for k, row in self.matrix.items() if self.view >> k & 1}
+        out: dict[str, Any] = {"value": None, "page": self.page - 1, "pages": self._pages()}
+        if self.page >= self._pages() and not self.confirm_rounds:
             epoch = {t for t in self.epoch if t not in self.allocated}
             if self.scenario.membership.enabled:
                 # a page is the same everywhere only for robots that were all in the view it
                 # completed in: pages of a view that lacked some of today's members (completed
                 # in a partition, or before a robot rejoined) go to the next epoch
                 epoch = {t for t in epoch if t in self.page_view and not self.view & ~self.page_view[t]}
-            allocation = alloc.centralized({k: {t: b for t, b in row.items() if t in epoch}
-                                            for k, row in members.items()}, pos, self.cfg.speed_mps)
-            self.apply(allocation, now_us, round_no=r)
-            out["allocation"] = {str(t): w for t, w in sorted(allocation.items())}
+            out["allocation"] = self._allocate(epoch, r, now_us)
             self.epoch = []
         return out
 
+    def _finish_confirm(self, r: int, value: int, complete: bool, now_us: int) -> dict:
+        """The end of a confirm round.
+
+        Chaos does not tell a robot whether the others completed a round it completed. Each
+        allocating on the pages it had completed, robots of one view allocated different
+        pages (a page only some completed), or one robot an epoch the others ran again: in
+        small fleets of a perfect channel, 251 of 2,000 random fleets did a task twice or lost
+        one, and 3 with two confirm rounds (``python -m analysis.agreement_study --strategies
+        aata --cases 2000 [--confirm-rounds 0]``; docs/membership.md).
+
+        In a confirm round each robot contributes the bitmap of the pages it completed (in a
+        view holding every member of the epoch's first confirm round) and the merge is AND. A
+        robot that completes it in that same view holds the pages *every* member completed:
+        the same pages, so the same matrix and allocation, at every robot that completes
+        one. It allocates on them (among that view) at once; the pages left out go to the
+        next epoch, which starts at once. The confirm rounds after it give the robots that
+        failed it another chance (the AND is the same in each). A robot that completes none
+        allocates on the pages it completed that were also in every value it heard in them
+        (``unconfirmed`` in the result): a robot that alone completed a page hears the
+        others' bitmaps without it."""
+        k = self.page - self._pages()
+        last = k + 1 >= self.confirm_rounds
+        self._heard_pages = value if k == 0 else self._heard_pages & value
+        self._note_quiet(now_us >= self.last_arrival_us or last)
+        out: dict[str, Any] = {"value": None, "confirm": k}
+        # (a round completed in another view than the first one's: an AND over other members)
+        if complete and self.agreed is None and self.view == self._confirm_view:
+            self.agreed = value
+            out["allocation"] = self._allocate(self._tasks_of(value), r, now_us, self._confirm_view)
+        self.page += 1
+        if last:
+            if self.agreed is None:
+                pages = self._completed_pages() & self._heard_pages
+                out["allocation"] = self._allocate(self._tasks_of(pages), r, now_us, self._confirm_view)
+                out["unconfirmed"] = True
+            self._left_agreed = self.agreed is not None
+            self.epoch = []
+        return out
+
+    def _tasks_of(self, pages: int) -> set[int]:
+        return {t for p in range(self._pages()) if pages >> p & 1 for t in self._page_tasks(p)
+                if t not in self.allocated}
+
+    def _allocate(self, epoch: set[int], r: int, now_us: int, view: int | None = None) -> dict[str, int]:
+        """The centralized greedy on the epoch's tasks ``epoch``, among the members of ``view``
+        (this robot's view if None; the epoch survives membership changes: robots that left
+        since are not given tasks)."""
+        view = self.view if view is None else view
+        pos = {t.id: (t.x_m, t.y_m) for t in self.tasks}
+        members = {k: row for k, row in self.matrix.items() if view >> k & 1}
+        allocation = alloc.centralized({k: {t: b for t, b in row.items() if t in epoch}
+                                        for k, row in members.items()}, pos, self.cfg.speed_mps)
+        self.apply(allocation, now_us, round_no=r)
+        return {str(t): w for t, w in sorted(allocation.items())}
+
     WATCH_BYTE = 0xFF
+    CONFIRM_BYTE = 0xFE
 
     def _page_byte(self) -> int:
-        """The frame's first byte: the page number (mod 255), or ``WATCH_BYTE`` in a watch round
-        (no epoch), so that watch rounds agree whatever pages each robot ran before.
+        """The frame's first byte: the page number (mod 254), ``CONFIRM_BYTE`` in a confirm
+        round, or ``WATCH_BYTE`` in a watch round (no epoch), so that watch rounds agree whatever
+        pages each robot ran before.
 
         It does not tell epochs apart. Robots of one view whose epochs hold different tasks (a
-        page completed at some of them and not at others) read each other's bids by position,
-        for the wrong tasks. A hash of the epoch's tasks was tried: their rounds then failed
-        instead, and the epochs did not meet again (the fault study's split grid, seed 1: no
-        robot of one half completed rounds 72-79). See docs/membership.md."""
-        return self.page % self.WATCH_BYTE if self.epoch else self.WATCH_BYTE
+        page completed at some of them and not at others, when no confirm round completed)
+        read each other's bids by position, for the wrong tasks. A hash of the epoch's tasks
+        was tried in page frames: their rounds then failed instead, and the epochs did not meet
+        again (the fault study's split grid, seed 1: no robot of one half completed rounds
+        72-79). See docs/membership.md. Confirm frames carry one (:meth:`_epoch_tag`)."""
+        if not self.epoch:
+            return self.WATCH_BYTE
+        return self.CONFIRM_BYTE if self._confirming() else self.page % self.CONFIRM_BYTE
 
-    def encode(self, value: tuple) -> bytes:
+    def encode(self, value: Any) -> bytes:
+        if isinstance(value, int):
+            return bytes([self.CONFIRM_BYTE]) + value.to_bytes(self._value_bytes - 4, "little") + self._epoch_tag()
         return bytes([self._page_byte()]) + struct.pack(f">{len(value)}H", *value)
 
-    def decode(self, data: bytes) -> tuple:
+    def decode(self, data: bytes) -> Any:
         k = self.n * self.per_page
         if len(data) != 1 + 2 * k:
             raise ValueError("not an AATA page of this fleet")
         if data[0] != self._page_byte():
             raise NotOurs("another page: the sender's epoch differs")
+        if data[0] == self.CONFIRM_BYTE:
+            if data[-4:] != self._epoch_tag():
+                raise NotOurs("a confirm round of another epoch")
+            pages = int.from_bytes(data[1:-4], "little")
+            if pages >> self._pages():
+                raise ValueError("a confirm bitmap naming pages the epoch does not have")
+            return pages
         return struct.unpack(f">{k}H", data[1:])
 
 

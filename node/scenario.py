@@ -50,6 +50,7 @@ class AllocConfig:
     repool_rounds: int = 3  # a robot out of the view this many round starts in a row: its tasks go back
     passes: int = 2  # pdbta: Chaos rounds per allocation (node.allocapp.PdbtaApp)
     refine_iterations: int = 100  # rdbta: ruin-and-recreate iterations of the refinement (node.refine)
+    confirm_rounds: int = 2  # aata with membership: rounds after an epoch's last page agreeing on its pages
 
     @property
     def kind(self) -> str:
@@ -457,6 +458,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "rule": _str(("algorithm2", "all_wins")), "initiator_bids": _int(1, 5),
         "speed_mps": _float(0.001, 1000, unit="m/s"), "max_rounds": _int(1, 100_000),
         "repool_rounds": _int(1, 1000), "passes": _int(1, 8), "refine_iterations": _int(0, 100_000),
+        "confirm_rounds": _int(0, 10),
     },
     "membership": {"enabled": _bool, "suspect_rounds": _int(1, 1000), "isolation_rounds": _int(1, 1000),
                    "watch_every_rounds": _int(0, 100_000)},

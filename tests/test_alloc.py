@@ -466,6 +466,106 @@ def test_an_aata_page_fits_one_frame_for_every_fleet_size():
         assert HEADER_BYTES + app.flags_len + len(page) <= MAX_FRAME_BYTES, n
 
 
+# --- AATA's confirm rounds: one allocation of the pages every robot completed ---------------------
+
+# small fleets of a perfect channel in which some robots completed an epoch's page round and the
+# others did not (Chaos does not tell them): without confirm rounds each allocated the pages it
+# had, and tasks were done twice or lost (python -m analysis.agreement_study --strategies aata)
+AATA_SPLITS = [(4, 10, 5138, "static"), (5, 6, 3225, "continuous"), (4, 20, 3219, "static"),
+               (4, 24, 5067, "continuous"), (4, 19, 7226, "spiking"), (5, 16, 4385, "static")]
+
+
+def aata_fleet(robots: int, tasks: int, seed: int, pattern: str, confirm_rounds: int) -> dict:
+    from node.launcher import RunOptions, launch
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy="aata", tasks=tasks, seed=seed,
+                                                                 robots=robots)
+    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0),
+                 allocation=replace(sc.allocation, confirm_rounds=confirm_rounds))
+    return launch(sc, RunOptions(transport="inproc", record=False))
+
+
+@pytest.mark.parametrize("robots, tasks, seed, pattern", AATA_SPLITS)
+def test_aata_confirm_rounds_give_every_task_once_where_pages_completed_at_some_robots(robots, tasks, seed,
+                                                                                       pattern):
+    before = aata_fleet(robots, tasks, seed, pattern, confirm_rounds=0)
+    assert before["duplicated_tasks"] or before["tasks_lost"]  # (the case is one that split)
+    s = aata_fleet(robots, tasks, seed, pattern, confirm_rounds=2)
+    assert s["duplicated_tasks"] == s["tasks_lost"] == s["conflicts"] == s["unallocated"] == 0
+    assert s["tasks_completed"] == tasks
+
+
+def aata_epoch(tasks: int = 6):
+    """An AATA robot of 25 (2 tasks a page) that started an epoch on ``tasks`` static tasks."""
+    from node.allocapp import AataApp
+
+    sc = parse(f'[robots]\ncount = 25\n[tasks]\ncount = {tasks}\n[allocation]\nstrategy = "aata"\n')
+    app = AataApp(0, sc, sc.task_list(), (0.0, 0.0), sc.chaos.slot_us, True)
+    assert app.per_page == 2 and app.wants_round(0, 0)
+    return app
+
+
+def run_pages(app, completed: set[int]) -> None:
+    """The epoch's page rounds, each with every robot's bids; ``completed``: the pages whose
+    round this robot completed."""
+    for p in range(app._pages()):
+        assert app.initial(p, 0) != ()
+        rows = tuple(100 + k for k in range(app.n * app.per_page))
+        assert "allocation" not in app.finish(p, rows, p in completed, 0)
+
+
+def test_aata_allocates_the_pages_a_confirm_round_says_every_robot_completed():
+    app = aata_epoch()
+    run_pages(app, {0, 2})
+    r = app._pages()
+    mine = app.initial(r, 0)
+    assert mine == 0b101  # its contribution: the pages it completed
+    heard = app.merge(mine, 0b011)  # another robot completed pages 0 and 1
+    assert heard == 0b001
+    out = app.finish(r, heard, True, 0)
+    page0 = set(app.epoch[:2])
+    assert set(map(int, out["allocation"])) == page0 and "unconfirmed" not in out
+    assert "allocation" not in app.finish(r + 1, heard, False, 0) and not app.epoch
+    assert app.wants_round(r + 2, 0)  # pages 1 and 2 go to the next epoch
+    assert len(app.epoch) == 4 and not page0 & set(app.epoch)
+
+
+@pytest.mark.parametrize("heard, pages", [((0b101, 0b101), {0, 2}), ((0b101, 0b001), {0}), ((0b100, 0b111), {2})])
+def test_aata_without_a_complete_confirm_round_allocates_the_pages_it_completed_that_all_it_heard_had(heard,
+                                                                                                     pages):
+    # heard: the values its two confirm rounds ended with (its own bitmap, 0b101, ANDed with
+    # those of the robots it heard): a page only it completed is left out once it hears one
+    # robot without it
+    app = aata_epoch()
+    run_pages(app, {0, 2})
+    epoch, r = list(app.epoch), app._pages()
+    assert app.initial(r, 0) == 0b101 and "allocation" not in app.finish(r, heard[0], False, 0)
+    assert app.initial(r + 1, 0) == 0b101
+    out = app.finish(r + 1, heard[1], False, 0)
+    assert out["unconfirmed"] and set(map(int, out["allocation"])) == {t for p in pages for t in epoch[2 * p:2 * p + 2]}
+    assert not app.epoch
+
+
+def test_aata_confirm_frames_name_their_epoch_and_are_no_page():
+    from node.chaos import NotOurs
+
+    app = aata_epoch()
+    run_pages(app, {0, 1, 2})
+    frame = app.encode(app.initial(app._pages(), 0))
+    assert len(frame) == 1 + 2 * app.n * app.per_page and app.decode(frame) == 0b111
+    with pytest.raises(ValueError, match="pages the epoch does not have"):
+        app.decode(app.encode(0b1111))
+    other = aata_epoch(tasks=8)  # another epoch: its tasks differ
+    run_pages(other, {0, 1, 2, 3})
+    with pytest.raises(NotOurs):
+        app.decode(other.encode(0b111))
+    page = aata_epoch()  # a robot still at page 0 of the same epoch
+    with pytest.raises(NotOurs):
+        page.decode(frame)
+    with pytest.raises(NotOurs):
+        app.decode(page.encode(page.initial(0, 0)))
+
+
 # --- PDBTA: DBTA in passes (this project's extension) ----------------------------------------------
 
 @settings(max_examples=8, deadline=None, derandomize=True)
