@@ -824,7 +824,7 @@ class AataApp(_Allocating):
         self.max_pages = 8 * (self._value_bytes - 4) if self.confirm_rounds else None  # (4: the epoch's tag)
         self.agreed: int | None = None  # the pages every robot completed, once a confirm round said so
         self._tag = b""  # the running epoch's (see _epoch_tag)
-        self._left_agreed = False  # the epoch just ended on a confirm round: what it left out goes on now
+        self._epoch_ended = False  # an epoch just ended on its confirm rounds: what it left out goes on now
         self._confirm_view = 0  # the view of the epoch's first confirm round: whom it allocates among
         self._heard_pages = 0  # the AND of this epoch's confirm rounds' values so far
 
@@ -882,15 +882,18 @@ class AataApp(_Allocating):
             since = self._looked_us if self._looked_us is not None else now_us - 1
             self._looked_us = now_us
             fresh = any(t.arrival_us > since for t in ts)
-            agreed, self._left_agreed = self._left_agreed, False
-            if ts and not fresh and not agreed and now_us >= self.last_arrival_us and self.watch_enabled() \
+            ended, self._epoch_ended = self._epoch_ended, False
+            if ts and not fresh and not ended and now_us >= self.last_arrival_us and self.watch_enabled() \
                     and not self.watch_round(r):
                 # after the last arrival only tasks re-pooled by this robot can show up (or the
-                # pages its last epoch left out without a confirm round): start their epoch on a
+                # pages its last epoch left out, without confirm rounds): start their epoch on a
                 # watch round, when everyone else who re-pooled them is on too (the last arrivals
                 # themselves go now: waiting for a watch round for them made the watch rounds
-                # change the metrics; so do the pages a confirm round left out, which every robot
-                # that completed it left out too)
+                # change the metrics). The pages confirm rounds left out go now too: every robot
+                # ended the epoch in the same round. (Waiting for a watch round after an epoch none
+                # of whose confirm rounds completed held up a split half of the fault study's grid,
+                # row-crossing seed 2: its later epochs ended in rounds 91, 118 and 240, and
+                # convergence took 512 s instead of 176 s.)
                 ts = []
             if not ts:
                 self._watch = self.watching(r, now_us)
@@ -989,7 +992,7 @@ class AataApp(_Allocating):
                 pages = self._completed_pages() & self._heard_pages
                 out["allocation"] = self._allocate(self._tasks_of(pages), r, now_us, self._confirm_view)
                 out["unconfirmed"] = True
-            self._left_agreed = self.agreed is not None
+            self._epoch_ended = True
             self.epoch = []
         return out
 

@@ -544,6 +544,9 @@ def test_aata_without_a_complete_confirm_round_allocates_the_pages_it_completed_
     out = app.finish(r + 1, heard[1], False, 0)
     assert out["unconfirmed"] and set(map(int, out["allocation"])) == {t for p in pages for t in epoch[2 * p:2 * p + 2]}
     assert not app.epoch
+    # the rest go on at once, not at the next watch round (round 5 is none: one in 10)
+    assert app.watch_enabled() and not app.watch_round(r + 2)
+    assert app.wants_round(r + 2, 0) and set(app.epoch) == set(epoch) - set(map(int, out["allocation"]))
 
 
 def test_aata_confirm_frames_name_their_epoch_and_are_no_page():
