@@ -69,10 +69,11 @@ FRAMES = ("rounds_disagreeing", "conflicts", "tasks_lost", "unallocated", "tasks
           "convergence_s", "radio_on_s")
 
 
-def frames(strategy: str, pattern: str, seed: int, loss: float) -> dict:
+def frames(strategy: str, pattern: str, seed: int, loss: float, confirm_rounds: int | None = None) -> dict:
     """A run of the paper's setup (watch rounds on) with 40 tasks on the 2-entry layout
     (DBTA_3..5: 2-3 frames a slot)."""
-    s = one(strategy, pattern, seed, 40, loss=loss, keys=FRAMES, layout="2x103", watch=True)
+    s = one(strategy, pattern, seed, 40, loss=loss, keys=FRAMES, layout="2x103", watch=True,
+            confirm_rounds=confirm_rounds)
     return {k: round(v, 1) if isinstance(v, float) else v for k, v in s.items()}
 
 
@@ -93,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
             for loss in (0.0, 0.1, 0.3):
                 for pattern in ("static", "continuous"):
                     for seed in (1, 2, 3):
-                        print(f"{strategy} loss {loss} {pattern} seed {seed}: {frames(strategy, pattern, seed, loss)}",
-                              flush=True)
+                        row = frames(strategy, pattern, seed, loss, cr)
+                        print(f"{strategy} loss {loss} {pattern} seed {seed}: {row}", flush=True)
         return 0
     if args.lossy:
         for loss in (0.1, 0.3, 0.5):

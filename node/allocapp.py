@@ -823,7 +823,9 @@ class AataApp(_Allocating):
         self._value_bytes = 2 * n * self.per_page  # a page's rows; a confirm round's bitmap too
         self.max_pages = 8 * (self._value_bytes - 4) if self.confirm_rounds else None  # (4: the epoch's tag)
         self.agreed: int | None = None  # the pages every robot completed, once a confirm round said so
-        self._tag = b""  # the running epoch's (see _epoch_tag)
+        # the running epoch's tag, 4 bytes naming its tasks at the end of a confirm frame: robots
+        # whose epochs hold different tasks do not AND their bitmaps (their confirm rounds fail)
+        self._tag = b""
         self._epoch_ended = False  # an epoch just ended on its confirm rounds: what it left out goes on now
         self._confirm_view = 0  # the view of the epoch's first confirm round: whom it allocates among
         self._heard_pages = 0  # the AND of this epoch's confirm rounds' values so far
@@ -850,20 +852,15 @@ class AataApp(_Allocating):
         """The running round is one of the epoch's confirm rounds (after its last page)."""
         return bool(self.epoch) and self.page >= self._pages()
 
-    def _completed_pages(self) -> int:
+    def _completed_pages(self, view: int) -> int:
         """A bitmap of the epoch's pages whose round this robot completed in a view holding all
-        the members of its first confirm round's view (the pages it can allocate on, and its
-        contribution to a confirm round)."""
+        the members of ``view`` (the pages it can allocate on; with confirm rounds, ``view`` is
+        their first round's, and the bitmap is its contribution to them)."""
         bits = 0
         for p in range(self._pages()):
-            if all(t in self.page_view and not self._confirm_view & ~self.page_view[t] for t in self._page_tasks(p)):
+            if all(t in self.page_view and not view & ~self.page_view[t] for t in self._page_tasks(p)):
                 bits |= 1 << p
         return bits
-
-    def _epoch_tag(self) -> bytes:
-        """4 bytes naming the epoch's tasks, at the end of a confirm frame: robots whose epochs
-        hold different tasks do not AND their bitmaps (their confirm rounds fail instead)."""
-        return self._tag
 
     def available(self, now_us: int) -> list[Task]:
         # a robot restarted with no memory cannot know who holds the tasks that arrived before
@@ -913,7 +910,7 @@ class AataApp(_Allocating):
         if self._confirming():
             if self.page == self._pages():
                 self._confirm_view = self.view
-            return self._completed_pages()
+            return self._completed_pages(self._confirm_view)
         row = [0] * (self.n * self.per_page)
         for k, t in enumerate(self._page_tasks()):
             row[self.node * self.per_page + k] = self._my_bids.get(t, 0)
@@ -947,13 +944,11 @@ class AataApp(_Allocating):
         self.page += 1
         out: dict[str, Any] = {"value": None, "page": self.page - 1, "pages": self._pages()}
         if self.page >= self._pages() and not self.confirm_rounds:
-            epoch = {t for t in self.epoch if t not in self.allocated}
-            if self.scenario.membership.enabled:
-                # a page is the same everywhere only for robots that were all in the view it
-                # completed in: pages of a view that lacked some of today's members (completed
-                # in a partition, or before a robot rejoined) go to the next epoch
-                epoch = {t for t in epoch if t in self.page_view and not self.view & ~self.page_view[t]}
-            out["allocation"] = self._allocate(epoch, r, now_us)
+            # a page is the same everywhere only for robots that were all in the view it completed
+            # in: with membership, pages of a view that lacked some of today's members (completed
+            # in a partition, or before a robot rejoined) go to the next epoch
+            pages = self._completed_pages(self.view) if self.scenario.membership.enabled else -1
+            out["allocation"] = self._allocate(self._tasks_of(pages), r, now_us)
             self.epoch = []
         return out
 
@@ -989,7 +984,7 @@ class AataApp(_Allocating):
         self.page += 1
         if last:
             if self.agreed is None:
-                pages = self._completed_pages() & self._heard_pages
+                pages = self._completed_pages(self._confirm_view) & self._heard_pages
                 out["allocation"] = self._allocate(self._tasks_of(pages), r, now_us, self._confirm_view)
                 out["unconfirmed"] = True
             self._epoch_ended = True
@@ -1025,14 +1020,14 @@ class AataApp(_Allocating):
         read each other's bids by position, for the wrong tasks. A hash of the epoch's tasks
         was tried in page frames: their rounds then failed instead, and the epochs did not meet
         again (the fault study's split grid, seed 1: no robot of one half completed rounds
-        72-79). See docs/membership.md. Confirm frames carry one (:meth:`_epoch_tag`)."""
+        72-79). See docs/membership.md. Confirm frames carry one (``_tag``)."""
         if not self.epoch:
             return self.WATCH_BYTE
         return self.CONFIRM_BYTE if self._confirming() else self.page % self.CONFIRM_BYTE
 
     def encode(self, value: Any) -> bytes:
         if isinstance(value, int):
-            return bytes([self.CONFIRM_BYTE]) + value.to_bytes(self._value_bytes - 4, "little") + self._epoch_tag()
+            return bytes([self.CONFIRM_BYTE]) + value.to_bytes(self._value_bytes - 4, "little") + self._tag
         return bytes([self._page_byte()]) + struct.pack(f">{len(value)}H", *value)
 
     def decode(self, data: bytes) -> Any:
@@ -1042,7 +1037,7 @@ class AataApp(_Allocating):
         if data[0] != self._page_byte():
             raise NotOurs("another page: the sender's epoch differs")
         if data[0] == self.CONFIRM_BYTE:
-            if data[-4:] != self._epoch_tag():
+            if data[-4:] != self._tag:
                 raise NotOurs("a confirm round of another epoch")
             pages = int.from_bytes(data[1:-4], "little")
             if pages >> self._pages():
