@@ -13,7 +13,9 @@ per run, or the means per strategy. ``--frames`` runs packets of several frames 
 ``2x103`` layout, 25 robots, 40 tasks, static and continuous, seeds 1-3) with 0, 10 and 30 % of
 frames lost, for the strategies given (``dbta3,dbta5`` if none): a row per run.
 ``--confirm-rounds N`` sets AATA's confirm rounds (0: the paper's AATA, which allocates on the
-pages each robot completed).
+pages each robot completed). ``--no-echo`` ends a Chaos node's final flood after
+``n_tx_complete`` answers, as the original Chaos does, whether or not it heard another node
+complete (``chaos.echo = false``).
 """
 
 from __future__ import annotations
@@ -37,9 +39,10 @@ QUALITY = ("tasks_completed", "tasks_lost", "duplicated_tasks", "conflicts", "ro
 
 def one(strategy: str, pattern: str, seed: int, tasks: int, robots: int | None = None, loss: float = 0.0,
         keys: tuple[str, ...] = QUALITY, layout: str | None = None, watch: bool = False,
-        confirm_rounds: int | None = None) -> dict:
+        confirm_rounds: int | None = None, echo: bool | None = None) -> dict:
     """One in-process run of ``scenarios/paper-<pattern>.toml``, without watch rounds unless
-    ``watch``: ``keys`` of its summary. ``confirm_rounds``: AATA's (the scenario's if None)."""
+    ``watch``: ``keys`` of its summary. ``confirm_rounds``: AATA's, ``echo``: Chaos's (the
+    scenario's if None)."""
     from node.launcher import RunOptions, launch
     from node.scenario import load
 
@@ -51,29 +54,31 @@ def one(strategy: str, pattern: str, seed: int, tasks: int, robots: int | None =
         sc = replace(sc, allocation=replace(sc.allocation, layout=layout))
     if confirm_rounds is not None:
         sc = replace(sc, allocation=replace(sc.allocation, confirm_rounds=confirm_rounds))
+    if echo is not None:
+        sc = replace(sc, chaos=replace(sc.chaos, echo=echo))
     if loss:
         sc = replace(sc, radio=replace(sc.radio, loss_prob=loss))
     s = launch(sc, RunOptions(transport="inproc", record=False))
     return {k: s[k] for k in keys}
 
 
-def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str, confirm_rounds: int | None = None) -> dict:
-    return one(strategy, pattern, seed, tasks, robots, keys=AGREEMENT, confirm_rounds=confirm_rounds)
+def run(strategy: str, robots: int, tasks: int, seed: int, pattern: str, **opts) -> dict:
+    """``opts``: :func:`one`'s ``confirm_rounds`` and ``echo``."""
+    return one(strategy, pattern, seed, tasks, robots, keys=AGREEMENT, **opts)
 
 
-def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0, confirm_rounds: int | None = None) -> dict:
-    return one(strategy, pattern, seed, 140, loss=loss, confirm_rounds=confirm_rounds)
+def paper(strategy: str, pattern: str, seed: int, loss: float = 0.0, **opts) -> dict:
+    return one(strategy, pattern, seed, 140, loss=loss, **opts)
 
 
 FRAMES = ("rounds_disagreeing", "conflicts", "tasks_lost", "unallocated", "tasks_completed", "makespan_s",
           "convergence_s", "radio_on_s")
 
 
-def frames(strategy: str, pattern: str, seed: int, loss: float, confirm_rounds: int | None = None) -> dict:
+def frames(strategy: str, pattern: str, seed: int, loss: float, **opts) -> dict:
     """A run of the paper's setup (watch rounds on) with 40 tasks on the 2-entry layout
     (DBTA_3..5: 2-3 frames a slot)."""
-    s = one(strategy, pattern, seed, 40, loss=loss, keys=FRAMES, layout="2x103", watch=True,
-            confirm_rounds=confirm_rounds)
+    s = one(strategy, pattern, seed, 40, loss=loss, keys=FRAMES, layout="2x103", watch=True, **opts)
     return {k: round(v, 1) if isinstance(v, float) else v for k, v in s.items()}
 
 
@@ -86,28 +91,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", action="store_true", help="packets of several frames (2x103), 0-30 %% loss")
     ap.add_argument("--confirm-rounds", type=count(0, 10), default=None,
                     help="AATA's confirm rounds (default: the scenario's, 2; 0: the paper's AATA)")
+    ap.add_argument("--no-echo", action="store_true",
+                    help="the original Chaos's final flood: n_tx_complete answers, no wait for an echo")
     args = ap.parse_args(argv)
-    cr = args.confirm_rounds
+    opts = {"confirm_rounds": args.confirm_rounds, "echo": False if args.no_echo else None}
     if args.frames:
         strategies = args.strategies if args.strategies != ap.get_default("strategies") else "dbta3,dbta5"
         for strategy in strategies.split(","):
             for loss in (0.0, 0.1, 0.3):
                 for pattern in ("static", "continuous"):
                     for seed in (1, 2, 3):
-                        row = frames(strategy, pattern, seed, loss, cr)
+                        row = frames(strategy, pattern, seed, loss, **opts)
                         print(f"{strategy} loss {loss} {pattern} seed {seed}: {row}", flush=True)
         return 0
     if args.lossy:
         for loss in (0.1, 0.3, 0.5):
             for strategy in args.strategies.split(","):
                 for seed in (1, 2, 3):
-                    print(f"loss {loss} {strategy} seed {seed}: {paper(strategy, 'static', seed, loss, cr)}",
+                    print(f"loss {loss} {strategy} seed {seed}: {paper(strategy, 'static', seed, loss, **opts)}",
                           flush=True)
         return 0
     if args.dynamic:
         for pattern in ("continuous", "spiking"):
             for strategy in args.strategies.split(","):
-                runs = [paper(strategy, pattern, seed, confirm_rounds=cr) for seed in (1, 2, 3)]
+                runs = [paper(strategy, pattern, seed, **opts) for seed in (1, 2, 3)]
                 mean = {k: round(sum(r[k] for r in runs) / len(runs), 1) for k in runs[0]}
                 print(f"{pattern} {strategy}: {mean}", flush=True)
         return 0
@@ -115,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     for strategy in args.strategies.split(","):
         bad = []
         for c in todo:
-            m = run(strategy, *c, confirm_rounds=cr)
+            m = run(strategy, *c, **opts)
             if m["conflicts"] or m["duplicated_tasks"] or m["tasks_lost"] or m["unallocated"] or \
                     m["tasks_completed"] != c[1] or m["rounds_disagreeing"]:
                 bad.append((c, m))

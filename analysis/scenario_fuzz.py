@@ -203,6 +203,8 @@ def wide_text(i: int) -> str:
             out += [f"timeout_min_slots = {lo}", f"timeout_max_slots = {lo + rng.randint(1, 10)}"]
         if rng.random() < 0.3:
             out.append(f"initiator = {rng.randrange(n)}")
+        if rng.random() < 0.3:
+            out.append(f"echo = {rng.choice(['true', 'false'])}")
         if strategy == "none":
             out.append(f"rounds = {rng.randint(1, 15)}")
     else:

@@ -13,6 +13,13 @@ Rules, from the original code (olafland/chaos ``chaos.c``; iot-chalmers/a2-synch
   own seeded stream; a good reception cancels it; if it expires the node retransmits.
 - Completion: all flags set. From then on every good reception is answered by a transmission;
   after N_TX_COMPLETE (5) of those (timeouts do not count) the radio goes off for the round.
+  This project adds ``echo`` (on by default): the final flood also lasts until the node has
+  heard a frame of another member holding every member's flag (its sender completed too). A
+  node completes first by merging the last flag it lacked; if its final frames are all lost
+  (two neighbours answering the same reception in the same slot, round after round), it was
+  the only one to complete, and the others ran the round again without its contribution
+  (allocation: a task it set out for given to another robot). Until the echo it goes on
+  answering and timing out, up to ``max_slots``.
 - Hard cap: ``max_slots`` per round (127 under Cooja in a2-synchrotron); then radio off.
 - A packet larger than one frame (``frames_per_slot`` > 1) is sent as that many frames in
   consecutive ticks of one slot; each frame carries the flags and one chunk and is merged as it
@@ -92,6 +99,7 @@ class RoundState:
     complete_slot: int | None = None
     timeout_at: int | None = None
     n_tx_complete: int = 0
+    echoed: bool = False  # heard a frame of another member holding every member's flag
     final_done: bool = False
     off_slot: int | None = None
     bad_frames: int = 0
@@ -276,7 +284,8 @@ class Chaos:
                     st.timeout_at = slot + 1 + self.rng.randint(self.cfg.timeout_min_slots, self.cfg.timeout_max_slots)
                     if counted:
                         st.n_tx_complete += 1
-                        st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete
+                        st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete and \
+                            (st.echoed or not self.cfg.echo or st.members == 1 << self.node)
                     st.frames = [self.encode(st, slot, j) for j in range(self.fps)]
                 st.slot_flags, st.slot_value, st.slot_tainted = st.flags, st.value, st.tainted
         if st.off_slot is not None:
@@ -332,6 +341,8 @@ class Chaos:
             return
         st.rx_chunks[chunk] = (rf, rv)
         st.tainted = st.tainted or tainted
+        if not tainted and rf & st.members == st.members:
+            st.echoed = True  # (its sender completed: it holds every contribution)
         if self.fps > 1:
             rv = self._assemble(st, rf, rv, chunk, tainted)
             if rv is None:

@@ -111,6 +111,9 @@ class ChaosConfig:
     rounds: int = 3
     max_slots: int = 127
     n_tx_complete: int = 5
+    # the final flood lasts until a complete frame of another member was heard, too (this
+    # project's addition: a node that completed alone stops only at max_slots otherwise)
+    echo: bool = True
     timeout_min_slots: int = 3
     timeout_max_slots: int = 7
     initiator: int = 0
@@ -464,7 +467,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
                    "watch_every_rounds": _int(0, 100_000)},
     "chaos": {
         "app": _str(("max", "alloc")), "slot_us": _int(500, 1_000_000), "period_ms": _int(1, 3_600_000),
-        "rounds": _int(1, 100_000), "max_slots": _int(2, 65535), "n_tx_complete": _int(1, 255),
+        "rounds": _int(1, 100_000), "max_slots": _int(2, 65535), "n_tx_complete": _int(1, 255), "echo": _bool,
         "timeout_min_slots": _int(1, 1000), "timeout_max_slots": _int(1, 1000), "initiator": _int(0),
     },
 }

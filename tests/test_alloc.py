@@ -466,6 +466,45 @@ def test_an_aata_page_fits_one_frame_for_every_fleet_size():
         assert HEADER_BYTES + app.flags_len + len(page) <= MAX_FRAME_BYTES, n
 
 
+# --- Chaos's echo: the robot that completed a round first is not the only one ---------------------
+
+# small fleets of a perfect channel (the agreement study's) in which one robot completed rounds
+# alone: its final frames all collided (at the others, with the frames of a robot that answered
+# the same receptions in the same slots), it set out for a task it won, and the others, who ran
+# the round again without its bid, gave the task to another robot, which set out too
+LONE_COMPLETIONS = [("dbta", 4, 24, 5067, "continuous"), ("dbta", 5, 19, 7437, "static"),
+                    ("ibta", 4, 8, 2957, "spiking"), ("ibta", 4, 23, 306, "spiking"),
+                    ("pdbta", 4, 10, 5138, "static"), ("pdbta", 5, 8, 6127, "static")]
+
+
+def small_fleet(strategy: str, robots: int, tasks: int, seed: int, pattern: str, chaos: dict | None = None,
+                allocation: dict | None = None) -> dict:
+    """A run of the agreement study's (no watch rounds), ``chaos`` and ``allocation``: fields
+    to override; its summary."""
+    from node.launcher import RunOptions, launch
+
+    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=tasks, seed=seed,
+                                                                 robots=robots)
+    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0),
+                 chaos=replace(sc.chaos, **(chaos or {})), allocation=replace(sc.allocation, **(allocation or {})))
+    return launch(sc, RunOptions(transport="inproc", record=False))
+
+
+def completed_by(s: dict) -> list[set[int]]:
+    return [{k for v in row["views"] for k in v["complete"]} for row in s["per_round"]]
+
+
+@pytest.mark.parametrize("strategy, robots, tasks, seed, pattern", LONE_COMPLETIONS)
+def test_a_robot_that_completed_alone_floods_until_the_others_complete_too(strategy, robots, tasks, seed, pattern):
+    before = small_fleet(strategy, robots, tasks, seed, pattern, chaos={"echo": False})
+    assert before["duplicated_tasks"]  # (the case is one that did a task twice)
+    assert any(len(done) == 1 for done in completed_by(before))  # (in a round one robot completed)
+    s = small_fleet(strategy, robots, tasks, seed, pattern)
+    assert s["duplicated_tasks"] == s["tasks_lost"] == s["conflicts"] == s["unallocated"] == 0
+    assert s["tasks_completed"] == tasks
+    assert sum(len(done) == 1 for done in completed_by(s)) < sum(len(done) == 1 for done in completed_by(before))
+
+
 # --- AATA's confirm rounds: one allocation of the pages every robot completed ---------------------
 
 # small fleets of a perfect channel in which some robots completed an epoch's page round and the
@@ -476,13 +515,10 @@ AATA_SPLITS = [(4, 10, 5138, "static"), (5, 6, 3225, "continuous"), (4, 20, 3219
 
 
 def aata_fleet(robots: int, tasks: int, seed: int, pattern: str, confirm_rounds: int) -> dict:
-    from node.launcher import RunOptions, launch
-
-    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy="aata", tasks=tasks, seed=seed,
-                                                                 robots=robots)
-    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0),
-                 allocation=replace(sc.allocation, confirm_rounds=confirm_rounds))
-    return launch(sc, RunOptions(transport="inproc", record=False))
+    """Without Chaos's echo, which also spares most of these fleets the rounds that some robots
+    completed and others did not: the confirm rounds are tested on their own."""
+    return small_fleet("aata", robots, tasks, seed, pattern, chaos={"echo": False},
+                       allocation={"confirm_rounds": confirm_rounds})
 
 
 @pytest.mark.parametrize("robots, tasks, seed, pattern", AATA_SPLITS)

@@ -227,7 +227,7 @@ def _complete_node(cfg: ChaosConfig, n: int = 3):
 
 @pytest.mark.parametrize("n_tx_complete", [1, 2, 5])
 def test_completion_then_exactly_n_tx_complete_reception_triggered_tx_then_off(n_tx_complete):
-    cfg = ChaosConfig(n_tx_complete=n_tx_complete)
+    cfg = ChaosConfig(n_tx_complete=n_tx_complete, echo=False)  # (the original rule)
     c = _complete_node(cfg)
     assert [e["kind"] for e in c.events] == ["round_start", "complete"]
     full = frame(0b111, 99, n=3, complete=True, sender=1)
@@ -274,6 +274,66 @@ def test_timeouts_after_completion_do_not_count_towards_the_final_flood():
     c.on_reception(t, rx(full, sender=1))
     assert c.on_tick(t + 1).kind == TX  # counted: 2
     assert c.on_tick(t + 2).kind == OFF
+
+
+def _final_flood(c: Chaos, heard, until: int) -> tuple[list[int], int]:
+    """Drive a completed node from tick 1, answering each listening tick with ``heard(t)``
+    (None: silence); (its TX ticks, the tick it went off)."""
+    txs, t = [], 1
+    while t < until:
+        a = c.on_tick(t)
+        if a.kind == OFF:
+            return txs, t
+        if a.kind == TX:
+            txs.append(t)
+        else:
+            got = heard(t)
+            c.on_reception(t, rx(got, sender=1) if got is not None else SILENT)
+        t += 1
+    return txs, t
+
+
+def test_a_node_that_completed_by_its_own_merge_floods_until_it_hears_another_complete_frame():
+    """It may be the only one that completed (its frames lost): it stops only once it has heard
+    a frame holding every member's flag, from a node that completed too (echo)."""
+    cfg = ChaosConfig(n_tx_complete=2)
+    partial = frame(0b011, 7, n=3, sender=1)  # node 1 still lacks node 2's flag
+    full = frame(0b111, 7, n=3, complete=True, sender=1)
+    c = _complete_node(cfg)
+    txs, off = _final_flood(c, lambda t: partial if t < 40 else full, 200)
+    assert len(txs) > 2 * cfg.n_tx_complete  # every partial frame was answered, past n_tx_complete
+    assert 40 < off < 45  # the echo at tick 40, then one more answer, then off
+    assert c.st.echoed and c.events[-1]["why"] == "final_flood"
+    # the original rule stops after n_tx_complete answers, echo or not
+    c = _complete_node(ChaosConfig(n_tx_complete=2, echo=False))
+    txs, off = _final_flood(c, lambda t: partial, 200)
+    assert len(txs) == 2 and off == 4 and not c.st.echoed
+
+
+def test_a_node_that_never_hears_an_echo_stays_on_until_max_slots():
+    cfg = ChaosConfig(n_tx_complete=2, max_slots=60)
+    partial = frame(0b011, 7, n=3, sender=1)
+    c = _complete_node(cfg)
+    txs, off = _final_flood(c, lambda t: partial if t % 3 == 0 else None, 200)
+    assert off == cfg.max_slots and c.events[-1]["why"] == "max_slots"
+    assert c.results[-1]["complete"] is True and not c.st.echoed
+
+
+def test_an_echo_is_a_whole_set_of_the_views_flags_heard_from_a_frame():
+    """A frame that completes the node itself is an echo (its sender held every flag); a frame of
+    another view, or a tainted one, is not."""
+    c = make(2, n=3)
+    c.on_tick(0)
+    c.on_reception(0, rx(frame(0b111, 7, n=3, complete=True, sender=1), sender=1))
+    assert c.st.complete and c.st.echoed
+    c = _complete_node(ChaosConfig())
+    assert not c.st.echoed  # (it completed by merging a frame without its flag)
+    st = RoundState(round=0, start=0, flags=0b111, value=7, joined=True, tx_next=False, complete=True,
+                    members=0b111, view=view_id(0b111), tainted=True)
+    c.on_tick(1)
+    c.on_tick(2)
+    c.on_reception(2, rx(make(1, 3).encode(st, 2), sender=1))
+    assert not c.st.echoed
 
 
 def test_the_node_completing_last_by_its_own_merge_completes():
