@@ -334,6 +334,13 @@ def test_an_echo_is_a_whole_set_of_the_views_flags_heard_from_a_frame():
     c.on_tick(2)
     c.on_reception(2, rx(make(1, 3).encode(st, 2), sender=1))
     assert not c.st.echoed
+    c = _complete_node(ChaosConfig())
+    other = RoundState(round=0, start=0, flags=0b111, value=7, joined=True, tx_next=False, complete=True,
+                       members=0b011, view=view_id(0b011))  # (a view without node 2)
+    c.on_tick(1)
+    c.on_tick(2)
+    c.on_reception(2, rx(make(1, 3).encode(other, 2), sender=1))
+    assert c.st.foreign == 1 and not c.st.echoed
 
 
 def test_the_node_completing_last_by_its_own_merge_completes():
