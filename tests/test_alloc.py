@@ -388,18 +388,22 @@ def test_a_packet_larger_than_one_frame_takes_more_frames_and_more_time(i, frame
         assert entries > 2  # the aggregate really spilled into a second frame
 
 
+@pytest.mark.parametrize("echo", [False, True])
 @pytest.mark.parametrize("i, loss, seed", [(3, 0.2, 2), (3, 0.4, 1), (5, 0.2, 1), (5, 0.4, 2)])
-def test_packets_of_several_frames_under_loss_keep_one_table_per_view(i, loss, seed):
+def test_packets_of_several_frames_under_loss_keep_one_table_per_view(i, loss, seed, echo):
     # a robot that heard one frame of a packet counted the packet's flags and completed rounds
     # without the entries of the frames it lost: 2-7 rounds of each of these runs had robots of
-    # one view complete with different tables, and tasks were done twice
+    # one view complete with different tables, and tasks were done twice (found before Chaos's
+    # echo, which also spares the third run its incomplete rounds: run with and without it)
     base = load("scenarios/paper-static.toml").with_overrides(strategy=f"dbta{i}", tasks=12, robots=9, seed=seed)
-    sc = replace(base, allocation=replace(base.allocation, layout="2x103"), radio=replace(base.radio, loss_prob=loss))
+    sc = replace(base, allocation=replace(base.allocation, layout="2x103"), radio=replace(base.radio, loss_prob=loss),
+                 chaos=replace(base.chaos, echo=echo))
     robots = inproc.run(sc)
     assert robots[0].app.frames_per_slot > 1
     s = summarise(sc, robots)
     assert s["rounds_disagreeing"] == 0, [(r["round"], r["split_views"]) for r in s["per_round"] if r["split_views"]]
-    assert any(not x["complete"] for r in robots for x in r.protocol.results)  # the loss did bite
+    if not echo:
+        assert any(not x["complete"] for r in robots for x in r.protocol.results)  # the loss did bite
     assert s["tasks_completed"] == 12 and s["tasks_lost"] == 0
 
 

@@ -233,7 +233,10 @@ def test_moving_radios_through_the_access_control_get_every_plan(tmp_path):
     z = launch(sc, RunOptions(out=tmp_path / "z", transport="zenoh", secure=True))
     i = launch(sc, RunOptions(out=tmp_path / "i", transport="inproc"))
     assert z["dead"] == [] and set(z["exit_codes"].values()) == {0} and z["malformed"] == 0
-    assert z["messages_received"]["plan"] > 0.99 * i["messages_received"]["plan"] > 0, \
+    # (over Zenoh a plan published after a robot finished is not handed to it, and how many
+    # that is depends on the order the processes finish in: 99.7-99.8 % of the in-process count
+    # alone on the machine, 98.8 % while a sweep and the suite shared it; the fault gave 0)
+    assert z["messages_received"]["plan"] > 0.9 * i["messages_received"]["plan"] > 0, \
         (z["messages_received"], i["messages_received"])
     assert z["per_round"] == i["per_round"] and z["tracks"] == i["tracks"]
 
