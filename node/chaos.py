@@ -99,7 +99,7 @@ class RoundState:
     complete_slot: int | None = None
     timeout_at: int | None = None
     n_tx_complete: int = 0
-    echoed: bool = False  # heard a frame of another member holding every member's flag
+    echoed: bool = False  # heard a frame of another member holding every member's flag (or alone)
     final_done: bool = False
     off_slot: int | None = None
     bad_frames: int = 0
@@ -199,8 +199,8 @@ class Chaos:
             initiates(r, init)
         self.st = RoundState(round=r, start=tick, flags=1 << self.node, value=self.app.initial(r, now_us),
                              joined=init, tx_next=init, members=mem.mask, view=mem.view, initiator=mem.initiator())
-        if mem.mask == 1 << self.node:
-            self.st.complete, self.st.complete_slot = True, 0
+        if mem.mask == 1 << self.node:  # (alone in its view: complete, with no one to echo it)
+            self.st.complete, self.st.complete_slot, self.st.echoed = True, 0, True
         self._event(tick, "round_start", slot=0, **({"members": members_of(mem.mask)} if mem.mask != self.full else {}))
 
     def _finish(self, tick: int, why: str) -> None:
@@ -285,7 +285,7 @@ class Chaos:
                     if counted:
                         st.n_tx_complete += 1
                         st.final_done = st.n_tx_complete >= self.cfg.n_tx_complete and \
-                            (st.echoed or not self.cfg.echo or st.members == 1 << self.node)
+                            (st.echoed or not self.cfg.echo)
                     st.frames = [self.encode(st, slot, j) for j in range(self.fps)]
                 st.slot_flags, st.slot_value, st.slot_tainted = st.flags, st.value, st.tainted
         if st.off_slot is not None:

@@ -7,6 +7,7 @@ the real wire layout. The last tests run whole networks in process (node.transpo
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -32,12 +33,13 @@ def make(node: int, n: int = N, cfg: ChaosConfig = CFG, rng_seed: int | None = N
 
 
 def frame(flags: int, value: int, round_no: int = 0, slot: int = 0, n: int = N, complete: bool = False,
-          sender: int = 3) -> bytes:
-    """A frame as node ``sender`` of an ``n``-node network would put it on the air."""
+          sender: int = 3, tainted: bool = False, members: int | None = None) -> bytes:
+    """A frame as node ``sender`` of an ``n``-node network would put it on the air (in the view
+    of ``members``, every node if None)."""
     other = make(sender, n)
-    full = (1 << n) - 1
+    members = (1 << n) - 1 if members is None else members
     st = RoundState(round=round_no, start=0, flags=flags, value=value, joined=True, tx_next=False,
-                    complete=complete, members=full, view=view_id(full))
+                    complete=complete, members=members, view=view_id(members), tainted=tainted)
     return other.encode(st, slot)
 
 
@@ -58,15 +60,16 @@ def decoded(c: Chaos, data: bytes, round_no: int = 0):
     return flags, value
 
 
-def run_slots(c: Chaos, first: int, last: int, outcome: Outcome = SILENT) -> list[int]:
-    """Drive ticks first..last with ``outcome`` heard on every listening tick; return the TX ticks."""
+def run_slots(c: Chaos, first: int, last: int, outcome: Outcome | Callable[[int], Outcome] = SILENT) -> list[int]:
+    """Drive ticks first..last with ``outcome`` (or ``outcome(tick)``) heard on every listening
+    tick, up to the first OFF; return the TX ticks."""
     txs = []
     for t in range(first, last + 1):
         a = c.on_tick(t)
         if a.kind == TX:
             txs.append(t)
         elif a.kind == LISTEN:
-            c.on_reception(t, outcome)
+            c.on_reception(t, outcome(t) if callable(outcome) else outcome)
         else:
             break
     return txs
@@ -276,46 +279,29 @@ def test_timeouts_after_completion_do_not_count_towards_the_final_flood():
     assert c.on_tick(t + 2).kind == OFF
 
 
-def _final_flood(c: Chaos, heard, until: int) -> tuple[list[int], int]:
-    """Drive a completed node from tick 1, answering each listening tick with ``heard(t)``
-    (None: silence); (its TX ticks, the tick it went off)."""
-    txs, t = [], 1
-    while t < until:
-        a = c.on_tick(t)
-        if a.kind == OFF:
-            return txs, t
-        if a.kind == TX:
-            txs.append(t)
-        else:
-            got = heard(t)
-            c.on_reception(t, rx(got, sender=1) if got is not None else SILENT)
-        t += 1
-    return txs, t
-
-
 def test_a_node_that_completed_by_its_own_merge_floods_until_it_hears_another_complete_frame():
     """It may be the only one that completed (its frames lost): it stops only once it has heard
     a frame holding every member's flag, from a node that completed too (echo)."""
     cfg = ChaosConfig(n_tx_complete=2)
-    partial = frame(0b011, 7, n=3, sender=1)  # node 1 still lacks node 2's flag
-    full = frame(0b111, 7, n=3, complete=True, sender=1)
+    partial = rx(frame(0b011, 7, n=3, sender=1), sender=1)  # node 1 still lacks node 2's flag
+    full = rx(frame(0b111, 7, n=3, complete=True, sender=1), sender=1)
     c = _complete_node(cfg)
-    txs, off = _final_flood(c, lambda t: partial if t < 40 else full, 200)
+    txs = run_slots(c, 1, 199, lambda t: partial if t < 40 else full)
     assert len(txs) > 2 * cfg.n_tx_complete  # every partial frame was answered, past n_tx_complete
-    assert 40 < off < 45  # the echo at tick 40, then one more answer, then off
+    assert 40 < c.st.off_slot < 45  # the echo at tick 40, then one more answer, then off
     assert c.st.echoed and c.events[-1]["why"] == "final_flood"
     # the original rule stops after n_tx_complete answers, echo or not
     c = _complete_node(ChaosConfig(n_tx_complete=2, echo=False))
-    txs, off = _final_flood(c, lambda t: partial, 200)
-    assert len(txs) == 2 and off == 4 and not c.st.echoed
+    txs = run_slots(c, 1, 199, partial)
+    assert len(txs) == 2 and c.st.off_slot == 4 and not c.st.echoed
 
 
 def test_a_node_that_never_hears_an_echo_stays_on_until_max_slots():
     cfg = ChaosConfig(n_tx_complete=2, max_slots=60)
-    partial = frame(0b011, 7, n=3, sender=1)
+    partial = rx(frame(0b011, 7, n=3, sender=1), sender=1)
     c = _complete_node(cfg)
-    txs, off = _final_flood(c, lambda t: partial if t % 3 == 0 else None, 200)
-    assert off == cfg.max_slots and c.events[-1]["why"] == "max_slots"
+    run_slots(c, 1, 199, lambda t: partial if t % 3 == 0 else SILENT)
+    assert c.st.off_slot == cfg.max_slots and c.events[-1]["why"] == "max_slots"
     assert c.results[-1]["complete"] is True and not c.st.echoed
 
 
@@ -328,19 +314,15 @@ def test_an_echo_is_a_whole_set_of_the_views_flags_heard_from_a_frame():
     assert c.st.complete and c.st.echoed
     c = _complete_node(ChaosConfig())
     assert not c.st.echoed  # (it completed by merging a frame without its flag)
-    st = RoundState(round=0, start=0, flags=0b111, value=7, joined=True, tx_next=False, complete=True,
-                    members=0b111, view=view_id(0b111), tainted=True)
     c.on_tick(1)
     c.on_tick(2)
-    c.on_reception(2, rx(make(1, 3).encode(st, 2), sender=1))
+    c.on_reception(2, rx(frame(0b111, 7, slot=2, n=3, complete=True, sender=1, tainted=True), sender=1))
     assert not c.st.echoed
     c = _complete_node(ChaosConfig())
-    other = RoundState(round=0, start=0, flags=0b111, value=7, joined=True, tx_next=False, complete=True,
-                       members=0b011, view=view_id(0b011))  # (a view without node 2)
     c.on_tick(1)
     c.on_tick(2)
-    c.on_reception(2, rx(make(1, 3).encode(other, 2), sender=1))
-    assert c.st.foreign == 1 and not c.st.echoed
+    c.on_reception(2, rx(frame(0b111, 7, slot=2, n=3, complete=True, sender=1, members=0b011), sender=1))
+    assert c.st.foreign == 1 and not c.st.echoed  # (a view without node 2)
 
 
 def test_the_node_completing_last_by_its_own_merge_completes():
