@@ -481,17 +481,15 @@ LONE_COMPLETIONS = [("dbta", 4, 24, 5067, "continuous"), ("dbta", 5, 19, 7437, "
                     ("pdbta", 4, 10, 5138, "static"), ("pdbta", 5, 8, 6127, "static")]
 
 
-def small_fleet(strategy: str, robots: int, tasks: int, seed: int, pattern: str, chaos: dict | None = None,
-                allocation: dict | None = None) -> dict:
-    """A run of the agreement study's (no watch rounds), ``chaos`` and ``allocation``: fields
-    to override; its summary."""
-    from node.launcher import RunOptions, launch
+FLEET_KEYS = ("duplicated_tasks", "tasks_lost", "conflicts", "unallocated", "tasks_completed", "per_round")
 
-    sc = load(f"scenarios/paper-{pattern}.toml").with_overrides(strategy=strategy, tasks=tasks, seed=seed,
-                                                                 robots=robots)
-    sc = replace(sc, membership=replace(sc.membership, watch_every_rounds=0),
-                 chaos=replace(sc.chaos, **(chaos or {})), allocation=replace(sc.allocation, **(allocation or {})))
-    return launch(sc, RunOptions(transport="inproc", record=False))
+
+def small_fleet(strategy: str, robots: int, tasks: int, seed: int, pattern: str, **opts) -> dict:
+    """A run of the agreement study's (no watch rounds); ``opts``: its ``echo`` and
+    ``confirm_rounds``."""
+    from analysis.agreement_study import one
+
+    return one(strategy, pattern, seed, tasks, robots, keys=FLEET_KEYS, **opts)
 
 
 def completed_by(s: dict) -> list[set[int]]:
@@ -500,7 +498,7 @@ def completed_by(s: dict) -> list[set[int]]:
 
 @pytest.mark.parametrize("strategy, robots, tasks, seed, pattern", LONE_COMPLETIONS)
 def test_a_robot_that_completed_alone_floods_until_the_others_complete_too(strategy, robots, tasks, seed, pattern):
-    before = small_fleet(strategy, robots, tasks, seed, pattern, chaos={"echo": False})
+    before = small_fleet(strategy, robots, tasks, seed, pattern, echo=False)
     assert before["duplicated_tasks"]  # (the case is one that did a task twice)
     assert any(len(done) == 1 for done in completed_by(before))  # (in a round one robot completed)
     s = small_fleet(strategy, robots, tasks, seed, pattern)
@@ -521,8 +519,7 @@ AATA_SPLITS = [(4, 10, 5138, "static"), (5, 6, 3225, "continuous"), (4, 20, 3219
 def aata_fleet(robots: int, tasks: int, seed: int, pattern: str, confirm_rounds: int) -> dict:
     """Without Chaos's echo, which also spares most of these fleets the rounds that some robots
     completed and others did not: the confirm rounds are tested on their own."""
-    return small_fleet("aata", robots, tasks, seed, pattern, chaos={"echo": False},
-                       allocation={"confirm_rounds": confirm_rounds})
+    return small_fleet("aata", robots, tasks, seed, pattern, echo=False, confirm_rounds=confirm_rounds)
 
 
 @pytest.mark.parametrize("robots, tasks, seed, pattern", AATA_SPLITS)
