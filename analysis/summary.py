@@ -242,6 +242,9 @@ def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: lis
         return (list(v.items()) if kind is dict else list(v)) if isinstance(v, kind) else []
 
     repooled = {d.get("task") for k in results for d in items(k, "repooled", list) if isinstance(d, dict)}
+    # AATA: tasks handed to a restarted robot in watch rounds (its last life held them)
+    handed = {t for k in results for d in items(k, "handed_over", list) if isinstance(d, dict)
+              for t in (d.get("tasks") if isinstance(d.get("tasks"), list) else [])}
     held_at_death = {t: k for k in sorted(results) for life in items(k, "lives", list) if isinstance(life, dict)
                      for t in (life.get("unfinished") if isinstance(life.get("unfinished"), list) else [])}
     views: dict[int, set[int]] = {}
@@ -276,6 +279,7 @@ def allocation_metrics(scenario: Scenario, results: dict[int, dict], rounds: lis
         "tasks_allocated": len(set(owners) | set(views)),
         "tasks_completed": len(owners),
         "tasks_reallocated": len(repooled & set(owners)),
+        **({"tasks_handed_over": len(handed & set(owners))} if a.kind == "aata" else {}),
         "tasks_lost": len(lost),
         "lost": lost,
         "duplicated_tasks": len(extra_runs),
@@ -323,6 +327,8 @@ def alloc_rows(summary: dict) -> list[list[str]]:
                                                      "robots of one view should agree)"]]
           if summary.get("rounds_disagreeing") else []),
         ["unallocated", str(summary["unallocated"])],
+        *([["handed to a restarted robot", str(summary["tasks_handed_over"])]] if summary.get("tasks_handed_over")
+          else []),
         ["re-allocated / lost / done twice", f"{summary.get('tasks_reallocated', 0)} / {summary.get('tasks_lost', 0)} / "
                                              f"{summary.get('duplicated_tasks', 0)} ({summary.get('duplicated_work_s', 0):.0f} s of work)"],
         ["makespan s", f"{summary['makespan_s']:.1f}"],

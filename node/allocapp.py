@@ -829,6 +829,17 @@ class AataApp(_Allocating):
         self._epoch_ended = False  # an epoch just ended on its confirm rounds: what it left out goes on now
         self._confirm_view = 0  # the view of the epoch's first confirm round: whom it allocates among
         self._heard_pages = 0  # the AND of this epoch's confirm rounds' values so far
+        # handing a restarted robot the tasks its last life held (see _watch_value)
+        self.waiting = False  # a later life that has not been handed its last life's tasks yet
+        self._windows = max(1, -(-len(tasks) // self._handover_capacity()))
+        self._handed: set[int] = set()  # the windows of its handover it has had
+        self._waiting_seen = 0  # the robots waiting in the last watch round this robot completed
+        self._serve: tuple[int, int] | None = None  # (robot, first round of its life): hand it its tasks
+        self._served: tuple[int, int, int, list[int]] | None = None  # (robot, born, window, tasks) it handed now
+        self._tainted = False  # the round that just ended heard another view's frames
+        self.heard_spans: dict[int, list[list[int]]] = {}  # robot -> [first, last] runs of rounds heard
+        self.handed_over: list[dict] = []  # the tasks handed to this robot, and when
+        self._task_index = {t.id: k for k, t in enumerate(tasks)}
 
     # no round after a failed watch round (see _Allocating.watching): a robot that joins an
     # epoch's page round with a watch frame fails it for everyone, and AATA allocates only on
@@ -872,6 +883,7 @@ class AataApp(_Allocating):
         self._watch = False
         if self._begin_life(r):
             self._born_us = now_us
+            self.waiting = self.watch_enabled()
         if not self.epoch:
             ts = self.available(now_us)
             # tasks that arrived since this robot last looked: every robot sees them arrive at the
@@ -907,6 +919,8 @@ class AataApp(_Allocating):
         return super().finished(now_us) and not self.watch_enabled()
 
     def initial(self, r: int, now_us: int) -> Any:
+        if not self.epoch:  # a watch round
+            return self._watch_value(r)
         if self._confirming():
             if self.page == self._pages():
                 self._confirm_view = self.view
@@ -919,14 +933,19 @@ class AataApp(_Allocating):
     def merge(self, local: Any, received: Any) -> Any:
         if isinstance(local, int):  # a confirm round: the pages everyone heard so far completed
             return local & received
+        if isinstance(local, bytes):  # a watch round: who waits, who asks, what is handed over
+            return (int.from_bytes(local, "little") | int.from_bytes(received, "little")).to_bytes(len(local), "little")
         return tuple(a if a >= b else b for a, b in zip(local, received))
 
     def finish(self, r: int, value: Any, complete: bool, now_us: int) -> dict:
         if self._confirming():
             return self._finish_confirm(r, value, complete, now_us)
+        if self._watch:  # a watch round carries no page
+            self._note_quiet(True)
+            return self._finish_watch(r, value, complete, now_us)
         # robots may sit out from the next round on: after the epoch's last round, and at any
         # time after the last arrival (a robot with nothing left to allocate runs no epoch)
-        self._note_quiet(self._watch or now_us >= self.last_arrival_us
+        self._note_quiet(now_us >= self.last_arrival_us
                          or (not self.confirm_rounds and (self.page + 1) * self.per_page >= len(self.epoch)))
         page = self._page_tasks()
         # only a complete page is the same at every robot that completed it; a page lost to a
@@ -939,8 +958,6 @@ class AataApp(_Allocating):
         if complete:
             for t in page:
                 self.page_view[t] = self.view
-        if self._watch:  # a watch round carries no page
-            return {"value": None, "watch": True}
         self.page += 1
         out: dict[str, Any] = {"value": None, "page": self.page - 1, "pages": self._pages()}
         if self.page >= self._pages() and not self.confirm_rounds:
@@ -991,6 +1008,133 @@ class AataApp(_Allocating):
             self.epoch = []
         return out
 
+    # --- a restarted robot's tasks, handed over in watch rounds ------------------------------------
+    # A robot that died and came back while everyone else slept between watch rounds is not
+    # noticed: its new life knows nothing, and the others still hold its last life's tasks
+    # allocated to it, so nobody does them (DBTA and IBTA get them back by bidding for every task
+    # they see; AATA's epochs cannot). So a later life *waits* for its tasks, and watch rounds
+    # carry them. A watch round's value is ``_value_bytes`` bytes (a page's length), merged by OR:
+    #   - a bitmap of the robots waiting (each sets its own bit);
+    #   - a request (robot + 1, its life's first round mod 2^16, a check): written by a waiting
+    #     robot unless a lower-numbered one waited in the last watch round it completed, so that
+    #     one robot is served at a time (two requests OR-ed together fail the check);
+    #   - a handover (robot + 1, window, a check) and two bitmaps of task indices in that window,
+    #     written by every robot that completed a watch round with a valid request. The first
+    #     holds the tasks it has allocated to that robot whose finish bound (its replay of the
+    #     robot's plan) falls after the start of the last round it heard the robot in before its
+    #     new life began: those its last life may not have finished (as _repool's cut). The
+    #     second holds the tasks it has allocated to any other robot.
+    # The waiting robot takes the tasks in the first bitmap and not in the second, from a
+    # handover for it in a watch round it completes; it stops waiting once it had every window.
+    # (A robot that had not re-pooled the tasks of the last life, when the others had and gave
+    # them to other robots, would otherwise hand them over: done twice.) In every other watch
+    # round the value is all zeros, the frame the watch round carried before.
+    _REQUEST, _HANDOVER = 6, 5  # bytes: robot + 1, first round, check / robot + 1, window, check
+    HEARD_SPANS = 64  # runs of rounds each robot was heard in, kept (the oldest go first)
+
+    def _layout(self) -> tuple[int, int, int]:
+        """Offsets in a watch value of the request, the handover and its task bitmap."""
+        req = (self.n + 7) // 8
+        return req, req + self._REQUEST, req + self._REQUEST + self._HANDOVER
+
+    def _handover_capacity(self) -> int:
+        """Tasks per window: the bits of each of the handover's two bitmaps."""
+        return 8 * ((self._value_bytes - self._layout()[2]) // 2)
+
+    @staticmethod
+    def _check(*keys: int | str) -> int:
+        return rng.mix64("aata-handover", *keys) & 0xFFFF
+
+    def _watch_value(self, r: int) -> bytes:
+        v = bytearray(self._value_bytes)
+        req, hdr, bits = self._layout()
+        if self.waiting:
+            v[self.node // 8] |= 1 << self.node % 8
+            if not self._waiting_seen & ((1 << self.node) - 1):
+                b = self._first_round & 0xFFFF
+                v[req:hdr] = struct.pack("<HHH", self.node + 1, b, self._check("request", self.node, b))
+        self._served = None
+        if self._serve is not None:
+            s, born = self._serve
+            win = (r // self.scenario.membership.watch_every_rounds) % self._windows
+            v[hdr:bits] = struct.pack("<HBH", s + 1, win, self._check("handover", s, win))
+            cap = self._handover_capacity()
+            tasks = [t for t in self._last_life_tasks(s, born) if self._task_index[t] // cap == win]
+            others = [t for t, w in self.allocated.items() if w != s and self._task_index[t] // cap == win]
+            for t, at in [(t, bits) for t in tasks] + [(t, bits + cap // 8) for t in others]:
+                k = self._task_index[t] - win * cap
+                v[at + k // 8] |= 1 << k % 8
+            self._served = (s, born, win, tasks)
+        return bytes(v)
+
+    def _last_life_tasks(self, s: int, born: int) -> list[int]:
+        """The tasks this robot holds allocated to robot ``s`` that the life of ``s`` before the
+        one that began in round ``born`` may not have finished."""
+        heard = self._heard_before(s, born)
+        alive_until = self.scenario.chaos.round_start_tick(heard) * self.slot_us if heard is not None else 0
+        return sorted(t for t, f in self.replay_plan(s) if f > alive_until and self.allocated.get(t) == s)
+
+    def _heard_before(self, j: int, r: int) -> int | None:
+        """The last round before ``r`` in which this robot heard robot ``j`` (None: not known)."""
+        for first, last in reversed(self.heard_spans.get(j, [])):
+            if first < r:
+                return min(last, r - 1)
+        return None
+
+    def on_round_end(self, r: int, flags: int, members: int, complete: bool, tainted: bool = False) -> None:
+        super().on_round_end(r, flags, members, complete, tainted)
+        self._tainted = tainted
+        for j in range(self.n):
+            if flags >> j & 1:
+                spans = self.heard_spans.setdefault(j, [])
+                if spans and spans[-1][1] == r - 1:
+                    spans[-1][1] = r
+                elif not spans or spans[-1][1] < r:
+                    spans.append([r, r])
+                    del spans[:-self.HEARD_SPANS]
+
+    def _finish_watch(self, r: int, value: bytes, complete: bool, now_us: int) -> dict:
+        out: dict[str, Any] = {"value": None, "watch": True}
+        served, self._served = self._served, None
+        if served is not None and served[3]:
+            # the served robot's new route as far as this robot knows: its new life's tasks, then
+            # these (at the latest), so that a later re-pooling takes its finish bounds from it
+            # (the last life's tasks of this window that were not handed over were finished)
+            s, born, win, tasks = served
+            since = self.scenario.chaos.round_start_tick(born) * self.slot_us
+            cap = self._handover_capacity()
+            self.plans[s] = [p for p in self.plans.get(s, []) if p[0] not in tasks and
+                             (p[1] >= since or self._task_index[p[0]] // cap != win)] + \
+                [(t, self._latest_assign_us(r)) for t in tasks]
+        if not complete or self._tainted or not isinstance(value, bytes):
+            return out
+        req, hdr, bits = self._layout()
+        self._waiting_seen = int.from_bytes(value[:req], "little")
+        s1, b, chk = struct.unpack("<HHH", value[req:hdr])
+        self._serve = None
+        born = r - (r - b) % 0x10000  # (the latest round not after this one with those low bits)
+        if 0 < s1 <= self.n and chk == self._check("request", s1 - 1, b) and self._waiting_seen >> (s1 - 1) & 1 \
+                and s1 - 1 != self.node and born >= 0:
+            self._serve = (s1 - 1, born)
+        h1, win, chk = struct.unpack("<HBH", value[hdr:bits])
+        if self.waiting and h1 == self.node + 1 and chk == self._check("handover", self.node, win) \
+                and win < self._windows and win not in self._handed:
+            cap = self._handover_capacity()
+            held = int.from_bytes(value[bits:bits + cap // 8], "little")
+            held &= ~int.from_bytes(value[bits + cap // 8:bits + cap // 4], "little")
+            got = [self.tasks[win * cap + k].id for k in range(min(cap, len(self.tasks) - win * cap)) if held >> k & 1]
+            mine = {t: self.node for t in got if self.allocated.get(t) != self.node}
+            self.apply(mine, now_us, round_no=r)
+            self._handed.add(win)
+            self.waiting = len(self._handed) < self._windows
+            self.handed_over.append({"round": r, "window": win, "tasks": got})
+            if mine:
+                out["allocation"] = {str(t): w for t, w in sorted(mine.items())}
+        return out
+
+    def summary(self) -> dict:
+        return {**super().summary(), "handed_over": self.handed_over, "waiting": self.waiting}
+
     def _tasks_of(self, pages: int) -> set[int]:
         return {t for p in range(self._pages()) if pages >> p & 1 for t in self._page_tasks(p)
                 if t not in self.allocated}
@@ -1026,6 +1170,8 @@ class AataApp(_Allocating):
         return self.CONFIRM_BYTE if self._confirming() else self.page % self.CONFIRM_BYTE
 
     def encode(self, value: Any) -> bytes:
+        if isinstance(value, bytes):
+            return bytes([self.WATCH_BYTE]) + value
         if isinstance(value, int):
             return bytes([self.CONFIRM_BYTE]) + value.to_bytes(self._value_bytes - 4, "little") + self._tag
         return bytes([self._page_byte()]) + struct.pack(f">{len(value)}H", *value)
@@ -1036,6 +1182,8 @@ class AataApp(_Allocating):
             raise ValueError("not an AATA page of this fleet")
         if data[0] != self._page_byte():
             raise NotOurs("another page: the sender's epoch differs")
+        if data[0] == self.WATCH_BYTE:
+            return bytes(data[1:])
         if data[0] == self.CONFIRM_BYTE:
             if data[-4:] != self._tag:
                 raise NotOurs("a confirm round of another epoch")

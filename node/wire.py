@@ -255,7 +255,7 @@ def check_result(r: Any, n: int, rounds: int, sender: int | None = None) -> str 
     for key in ("malformed", "end_tick", "rx_entries", "duplicates"):
         if key in r and not _int(r[key]):
             return f"{key} is not a non-negative integer"
-    for key in ("repairs", "repooled", "lives"):
+    for key in ("repairs", "repooled", "lives", "handed_over"):
         if key in r and not (isinstance(r[key], list) and all(isinstance(d, dict) for d in r[key])):
             return f"{key} is not a list of objects"
     for key in ("view", "received", "lost_neighbours", "realtime", "watched"):

@@ -574,17 +574,18 @@ def test_aata_after_a_restart_agrees_again_and_runs_no_epoch_it_cannot_complete(
     later = [row for row in s["per_round"] if row["round"] >= 10]
     assert later and all(row["watch"] and row["nodes_complete"] == 2 for row in later), \
         [(row["round"], row["nodes_complete"], row["watch"]) for row in later]
-    # the task robot 1 held when it died is lost: nobody noticed the death (everyone slept
-    # through it) and its new life cannot know the task (docs/membership.md)
-    assert s["tasks_lost"] == 1
+    # nobody noticed the death (everyone slept through it) and the new life cannot know the task
+    # robot 1 held: it waits for it, and a watch round hands it over (it was lost before)
+    assert s["tasks_lost"] == 0 and s["tasks_completed"] == 2, s["lost"]
 
 
-@pytest.mark.parametrize("strategy", ["dbta", "ibta"])
+@pytest.mark.parametrize("strategy", ["dbta", "ibta", "aata"])
 @pytest.mark.parametrize("at_round, back_at_round", [(2, 7), (12, 17)])
-def test_dbta_and_ibta_give_a_restarted_robot_back_the_task_nobody_holds(strategy, at_round, back_at_round):
+def test_a_restarted_robot_gets_back_the_task_nobody_holds(strategy, at_round, back_at_round):
     # the AATA case above, and the same with the death and the return between two watch rounds
-    # (everyone asleep): the new life bids for every task it sees, the holder defends its own,
-    # and the task nobody holds any more is won back and done
+    # (everyone asleep). DBTA, IBTA: the new life bids for every task it sees, the holder
+    # defends its own, and the task nobody holds any more is won back and done. AATA: the new
+    # life waits for its tasks, and the others hand them over in watch rounds
     sc, s = run_sleepers(name="two", seed=33, n=2, layout="line", columns="", interference=35.0, tasks=2,
                          pattern="static", area=200.0, strategy=strategy, rounds=60,
                          faults=kill_restart(1, at_round, back_at_round))
@@ -638,3 +639,132 @@ def test_aata_watch_frames_agree_whatever_pages_ran_before_and_are_not_pages():
     c.page = 255  # (page numbers wrap at 255: page 255 is not taken for a watch frame)
     with pytest.raises(NotOurs):
         c.decode(watch)
+
+
+# --- AATA: a restarted robot is handed its last life's tasks in watch rounds ----------------------
+
+def aata_fleet_apps(n: int, tasks: int = 6):
+    sc = parse(SLEEPERS.format(name="a", seed=4, n=n, layout="line", columns="", interference=45.0, tasks=tasks,
+                               pattern="static", area=400.0, strategy="aata", rounds=200, alloc=""), "a.toml")
+    return sc, [AataApp(k, sc, sc.task_list(), (0.0, 0.0), 4500, k == 0) for k in range(n)]
+
+
+def run_watch_round(apps, r: int, complete: bool = True) -> bytes:
+    """Watch round ``r`` among ``apps``, every robot hearing every other: each one's value, the
+    OR of them all (Chaos's merge, in any order), its end."""
+    full = (1 << len(apps)) - 1
+    for a in apps:
+        assert a.wants_round(r, r * 2_000_000) and a._watch
+    values = [a.initial(r, 0) for a in apps]
+    merged = values[0]
+    for v in values[1:]:
+        merged = apps[0].merge(merged, v)
+    for a in apps:
+        assert a.decode(a.encode(values[0])) == values[0]
+        a.on_round_end(r, full, full, complete, False)
+        a.finish(r, merged, complete, r * 2_000_000)
+    return merged
+
+
+def holders_of(apps, owners: dict[int, int], heard_until: int) -> None:
+    """Every robot but the restarted ones knows the allocation ``owners`` (task -> robot, made in
+    round 0) and heard every robot in rounds 0..heard_until."""
+    full = (1 << len(apps)) - 1
+    for a in apps:
+        a._begin_life(0)  # (their first life, begun at round 0)
+        a.apply(dict(owners), 0, round_no=0)
+        for r in range(heard_until + 1):
+            a.on_round_end(r, full, full, True, False)
+
+
+def test_aata_hands_a_restarted_robot_the_tasks_its_last_life_may_not_have_finished():
+    sc, apps = aata_fleet_apps(3)
+    every = sc.membership.watch_every_rounds
+    owners = {0: 1, 1: 1, 2: 1, 3: 0, 4: 2, 5: 0}
+    scratch = AataApp(0, sc, sc.task_list(), (0.0, 0.0), 4500, True)
+    scratch.apply(dict(owners), 0, round_no=0)
+    bounds = dict(scratch.replay_plan(1))  # robot 1's finish bounds, as the others know them
+    # robot 1 was last heard in a round that started after its first task's finish bound
+    slot = sc.chaos.slot_us
+    heard_until = next(r for r in range(1000) if sc.chaos.round_start_tick(r) * slot >= min(bounds.values()))
+    assert sc.chaos.round_start_tick(heard_until) * slot < max(bounds.values())
+    holders_of(apps, owners, heard_until)
+    later = [t for t, f in bounds.items() if f > sc.chaos.round_start_tick(heard_until) * slot]
+    assert 0 < len(later) < 3
+    born = (heard_until // every + 1) * every + 3  # died after it, back 3 rounds after a watch round
+    apps[1] = AataApp(1, sc, sc.task_list(), (0.0, 0.0), 4500, False)  # no memory
+    assert not apps[1].wants_round(born, born * 2_000_000) and apps[1].waiting
+    first = (born // every + 1) * every
+    run_watch_round(apps, first)  # it asks; everyone who completed the round knows
+    assert apps[0]._serve == apps[2]._serve == (1, born) and apps[1].waiting and not apps[1].allocated
+    run_watch_round(apps, first + every)  # they hand over; it takes them
+    assert not apps[1].waiting and sorted(apps[1].allocated) == sorted(later)
+    assert all(apps[1].exec.holds(t) for t in later)
+    assert apps[1].handed_over == [{"round": first + every, "window": 0, "tasks": sorted(later)}]
+    # the holders' replay of its route now starts from its new life: a later re-pooling of these
+    # tasks takes their finish bounds from there
+    assert [t for t, _f in apps[0].replay_plan(1)] == sorted(later)
+    run_watch_round(apps, first + 2 * every)  # (it still asked in the last one: served again, ignored)
+    assert run_watch_round(apps, first + 3 * every) == bytes(apps[0]._value_bytes)  # the frame as before
+
+
+def test_aata_two_restarted_robots_are_served_one_after_the_other():
+    sc, apps = aata_fleet_apps(4)
+    every = sc.membership.watch_every_rounds
+    holders_of(apps, {0: 1, 1: 2, 2: 1, 3: 0, 4: 2, 5: 3}, 0)
+    for k in (1, 2):
+        apps[k] = AataApp(k, sc, sc.task_list(), (0.0, 0.0), 4500, False)
+        assert not apps[k].wants_round(5, 10_000_000)
+    run_watch_round(apps, every)  # both ask at once: the requests OR-ed together fail their check
+    assert apps[0]._serve is None and apps[0]._waiting_seen == 0b0110
+    served = {}
+    for w in range(2, 12):
+        run_watch_round(apps, w * every)
+        for k in (1, 2):
+            if not apps[k].waiting:
+                served.setdefault(k, w)
+    assert served.keys() == {1, 2} and served[1] < served[2]  # the lower-numbered first
+    assert sorted(apps[1].allocated) == [0, 2] and sorted(apps[2].allocated) == [1, 4]
+
+
+def test_aata_a_handover_is_taken_only_from_a_complete_watch_round():
+    sc, apps = aata_fleet_apps(3)
+    every = sc.membership.watch_every_rounds
+    holders_of(apps, {0: 1, 1: 0, 2: 2, 3: 1, 4: 0, 5: 2}, 0)
+    apps[1] = AataApp(1, sc, sc.task_list(), (0.0, 0.0), 4500, False)
+    apps[1].wants_round(5, 10_000_000)
+    run_watch_round(apps, every, complete=False)
+    assert apps[0]._serve is None  # an incomplete round's value may lack the request
+    run_watch_round(apps, 2 * every)
+    run_watch_round(apps, 3 * every, complete=False)
+    assert apps[1].waiting and not apps[1].allocated
+    run_watch_round(apps, 4 * every)
+    assert not apps[1].waiting and sorted(apps[1].allocated) == [0, 3]
+
+
+def test_aata_a_task_another_robot_knows_was_given_to_someone_else_is_not_handed_over():
+    # robot 2 had not re-pooled robot 1's tasks when the others had and gave task 0 to robot 0:
+    # robot 2 alone would hand task 0 over, and it would be done twice
+    sc, apps = aata_fleet_apps(3)
+    every = sc.membership.watch_every_rounds
+    holders_of(apps, {0: 1, 1: 0, 2: 2, 3: 1, 4: 0, 5: 2}, 0)
+    apps[0].apply({0: 0}, 0, round_no=1)
+    apps[1] = AataApp(1, sc, sc.task_list(), (0.0, 0.0), 4500, False)
+    apps[1].wants_round(5, 10_000_000)
+    run_watch_round(apps, every)
+    run_watch_round(apps, 2 * every)
+    assert not apps[1].waiting and sorted(apps[1].allocated) == [3]
+
+
+def test_aata_a_handover_of_more_tasks_than_a_frame_holds_takes_a_window_per_watch_round():
+    sc, apps = aata_fleet_apps(30, tasks=400)  # 176 tasks a window at 30 robots: 3 windows
+    every = sc.membership.watch_every_rounds
+    assert apps[0]._windows == 3
+    mine = list(range(0, 400, 7))  # in every window
+    holders_of(apps, {t: 1 if t in mine else 0 for t in range(400)}, 0)
+    apps[1] = AataApp(1, sc, sc.task_list(), (0.0, 0.0), 4500, False)
+    apps[1].wants_round(5, 10_000_000)
+    for w in range(1, 5):
+        run_watch_round(apps, w * every)
+        assert apps[1].waiting == (w < 4), w  # asked at 10; windows at 20, 30, 40
+    assert sorted(apps[1].allocated) == mine and len(apps[1].handed_over) == 3
