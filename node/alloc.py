@@ -18,6 +18,11 @@ Vocabulary (Mahato et al., section 3; DESIGN.md section 5):
 - Algorithm 2 (allocation after convergence): for priority 1, 2, ... i: each entry of that
   priority goes to its winner if the winner got nothing yet this round. The worked example's
   rule (``all_wins``) gives every entry to its winner.
+- Priority 0 is this project's *hold*: the entry of a task already allocated, put back into a
+  round by its holder or by a robot that knows it (a defence, a re-announcement). It goes to its
+  winner whatever else the winner got: it is not a new task for it. (A defence with the
+  priority of the bid it was won on lost to Algorithm 2 whenever its holder won another task in
+  that round, and the task stayed with the robot whose bid it beat.)
 
 Frame layouts (the paper's): 2 entries + 103 flag bytes (824 robots) or 20 entries + 13 flag
 bytes (104 robots). An entry is 5 bytes, as in the paper: 40 bits packed as
@@ -152,7 +157,7 @@ def allocate(table: Table, rule: str = "algorithm2", max_priority: int = MAX_PRI
     """Task -> robot from a converged table: Algorithm 2, or the worked example's all-wins rule."""
     if rule == "all_wins":
         return {e.task: e.winner for e in table}
-    out: dict[int, int] = {}
+    out = {e.task: e.winner for e in table if e.priority == 0}  # holds
     got: set[int] = set()
     for p in range(1, max_priority + 1):
         for e in table:  # packet order

@@ -179,9 +179,12 @@ class _Allocating:
     def replay_plan(self, j: int) -> list[tuple[int, int]]:
         """(task, finish upper bound in us) of robot j's plan as this robot knows it: j's
         executor, run on the tasks in the order j won them."""
+        return [(t, f) for t, _s, f in self.replay_route(j)]
+
+    def replay_route(self, j: int) -> list[tuple[int, int, int]]:
+        """(task, start and finish upper bounds in us) of robot j's plan (:meth:`replay_plan`)."""
         plan = [(self.by_id[t], at) for t, at in self.plans.get(j, [])]
-        ex = Executor.route(self.starts[j], self.cfg.speed_mps, plan)
-        return [(t, f) for t, _s, f in ex.done]
+        return Executor.route(self.starts[j], self.cfg.speed_mps, plan).done
 
     # --- membership hooks (called by Chaos) ----------------------------------------------------
     def on_view(self, r: int, members: int, now_us: int) -> None:
@@ -322,7 +325,11 @@ class _Allocating:
             if winner == self.node:
                 self.won_view[task] = self.view
             if winner == self.node and not self.exec.holds(task):
-                self.exec.assign(self.by_id[task], now_us)
+                self.exec.assign(self.by_id[task], self._set_out_at(task, now_us, round_no))
+
+    def _set_out_at(self, task: int, now_us: int, round_no: int | None) -> int:
+        """When this robot may set out for a task it won now (DbtaApp: later for a later life)."""
+        return now_us
 
     def _drop(self, task: int, to: int, now_us: int) -> None:
         dropped = self.exec.drop(task, now_us)
@@ -396,6 +403,14 @@ class DbtaApp(_Allocating):
         self.idle_rounds = 0  # empty rounds, complete or not
         self.stopped = False  # allocation over (tasks may come back to the pool: see on_view)
         self._watch = False  # the running round is a watch round
+        # held tasks compete with the completion their holder has left from the running round's
+        # start (see _current); netflood's asynchronous robots keep the bids as they were made
+        self.refresh_holds = scenario.protocol == "chaos"
+        self._round_us: int | None = None  # the running round's start
+        self._woke = False  # this life took part in a round (a later life waits for a watch round)
+        self._woke_us: int | None = None  # when a later life first took part in a round
+        self._lonely = 0  # watch rounds in a row in which this robot heard nobody
+        self._bounds: dict[int, dict[int, tuple[int, int]]] = {}  # robot -> task -> (start, finish), this round
 
     def _my_prefs(self, now_us: int) -> list[tuple[int, int]]:
         if self.bid_override is not None:
@@ -414,6 +429,14 @@ class DbtaApp(_Allocating):
 
     def wants_round(self, r: int, now_us: int) -> bool:
         self._watch = False
+        if not self._woke:
+            if r > 0 and self.watch_enabled() and not self.watch_round(r):
+                # a later life (restarted with no memory) sleeps to the next watch round. Alone
+                # in its view until then when the others slept (between watch rounds), it
+                # allocated to itself every task it saw, and set out for those others were doing
+                return False
+            self._woke = True
+            self._woke_us = now_us if r > 0 else None
         if not self.stopped:
             return True
         self._watch = self.watching(r, now_us)
@@ -422,11 +445,25 @@ class DbtaApp(_Allocating):
     def finished(self, now_us: int) -> bool:
         return self.stopped and not self.watch_enabled()  # watching: never off for good
 
+    def on_round_end(self, r: int, flags: int, members: int, complete: bool, tainted: bool = False) -> None:
+        super().on_round_end(r, flags, members, complete, tainted)
+        if self.watch_round(r):
+            self._lonely = self._lonely + 1 if flags == 1 << self.node else 0
+
+    def _set_out_at(self, task: int, now_us: int, round_no: int | None) -> int:
+        """A later life sets out for a task that arrived before it woke only after the next round:
+        someone may hold the task, and its defence comes a round after the bid that beat it (a
+        holder defends in its own contribution, and its first frame had gone out). Setting out at
+        once, the new life kept the task it then lost, and both did it."""
+        if self._woke_us is None or round_no is None or self.by_id[task].arrival_us >= self._woke_us:
+            return now_us
+        return max(now_us, self._latest_assign_us(round_no + 1))
+
     def _bid(self, table: Table, budget: int) -> tuple[Table, int]:
         """Re-claim my wins of an incomplete round (they may be nobody's in my view), then bid."""
         claims = [c for c in self.claims if c.task not in self.allocated]
         self.claims = []
-        claims += [self.won_with[t] for t in self.announce[:self.i] if t in self.won_with]
+        claims += [self._current(t) for t in self.announce[:self.i] if t in self.won_with]
         self._defending = [self.defences[t] for t in sorted(self.defences)[:self.i]]
         claims += self._defending
         if claims:
@@ -437,8 +474,20 @@ class DbtaApp(_Allocating):
     def initiates(self, r: int, initiator: bool) -> None:
         self.initiator = initiator
 
-    def initial(self, r: int, now_us: int) -> Table:
+    def _begin_round(self, now_us: int) -> None:
+        """What every round's start sets: its time (for holds), its bids."""
+        self._round_us, self._bounds = now_us, {}
         self._prefs = self._my_prefs(now_us)
+        if self._woke_us is not None and self.view == 1 << self.node and self._lonely < self.cfg.repool_rounds:
+            # a later life alone in its view bids for (or claims) the tasks that arrived before it
+            # woke only once it has heard nobody in repool_rounds watch rounds (when the others,
+            # if alive, are on): it had done them alone while the others did, and a view of one
+            # at a watch round only says that it heard nobody in the rounds before
+            self._prefs = [(b, t) for b, t in self._prefs if self.by_id[t].arrival_us >= self._woke_us]
+            self.claims = [c for c in self.claims if self.by_id[c.task].arrival_us >= self._woke_us]
+
+    def initial(self, r: int, now_us: int) -> Table:
+        self._begin_round(now_us)
         self._placed, self._bid_done, self._defending = 0, False, []
         # the round's initiator bids at the start: its flag goes out with its first frame, and
         # its bids must be in it (a robot that bid later, at its first reception, let the others
@@ -459,8 +508,42 @@ class DbtaApp(_Allocating):
         return alloc.merge(table, tuple(defence), self.capacity) if defence else table
 
     def _beaten(self, table: Table) -> list[Entry]:
-        """The entries known in my view (those tasks were allocated on) that beat the table's."""
-        return [w for e in table if (w := self.won_with.get(e.task)) is not None and alloc.ranks_above(w, e)]
+        """The entries known in my view (those tasks were allocated on, see :meth:`_current`) that
+        beat the table's."""
+        return [w for e in table if e.task in self.won_with
+                and not (self.refresh_holds and e.winner == self.won_with[e.task].winner)  # (its own entry)
+                and alloc.ranks_above(w := self._current(e.task), e)]
+
+    def _current(self, task: int) -> Entry:
+        """The entry ``task`` was allocated on in my view, with the bid its holder would make now:
+        the completion it has left from the running round's start, if that is better.
+
+        It is a hold (priority 0, see :mod:`node.alloc`). A bid counts the time to completion
+        from when it was made. A held task's entry, made rounds before, lost to fresh bids of
+        robots that would finish it later, while its holder was on its way and kept it: the task
+        was done twice. A robot restarted with no memory bids for every task it sees, so this
+        was common (``python -m analysis.agreement_study --restarts``; docs/membership.md,
+        "Restarted robots"). The holder's finish is exact at the holder, and an upper bound (its
+        plan replayed) at the others, so nobody claims more than the holder can do. A task the holder has set out for (or done) gets the best bid from
+        the holder: it keeps the task anyway (:meth:`apply`), so giving it to another robot only
+        has it done twice. (Only the holder knows when it set out: the others' replay does not
+        know that a restarted robot sets out a round late, and taking their bound for it, they
+        gave a task back to the new life that its holder was doing.)"""
+        w = self.won_with[task]
+        if not self.refresh_holds or self._round_us is None:
+            return w
+        bounds = self._bounds.get(w.winner)
+        if bounds is None:
+            route = self.exec.done if w.winner == self.node else self.replay_route(w.winner)
+            bounds = self._bounds[w.winner] = {t: (s0, f) for t, s0, f in route}
+        start, finish = bounds.get(task, (None, None))
+        if start is None:
+            bid = 0
+        elif start <= self._round_us and w.winner == self.node:
+            bid = alloc.MAX_BID  # under way (or done): the holder keeps it whatever anyone bids
+        else:
+            bid = alloc.utility((finish - self._round_us) / 1e6)
+        return w._replace(priority=0, bid=max(bid, w.bid))
 
     def _note_defences(self, table: Table) -> None:
         """Entries that a better entry I know of (the one a task was allocated on in my view)
@@ -472,7 +555,8 @@ class DbtaApp(_Allocating):
         sets of robots complete one round with different tables (a re-announced task that
         another robot held: each set allocated it to a different robot, and both did it)."""
         for w in self._beaten(table):
-            self.defences[w.task] = w
+            d = self.defences.get(w.task)
+            self.defences[w.task] = w if d is None or alloc.ranks_above(w, d) else d
 
     def merge(self, local: Table, received: Table) -> Table:
         table = alloc.merge(local, received, self.capacity)
@@ -595,7 +679,7 @@ class PdbtaApp(DbtaApp):
             self._pass, self.carry = 0, None
             return super().initial(r, now_us)
         table, self.carry = self.carry, None
-        self._prefs = self._my_prefs(now_us)
+        self._begin_round(now_us)
         self._placed, self._bid_done = 0, False
         if self.initiator or self.view == 1 << self.node:
             self._bid_done = True

@@ -195,6 +195,20 @@ def test_algorithm2_gives_each_robot_at_most_one_task_per_round(table, i):
             assert out[e.task] == e.winner
 
 
+holds_st = st.lists(st.builds(Entry, st.integers(31, 40), ROBOTS, st.just(0), st.integers(1, 2000)), max_size=5,
+                    unique_by=lambda e: e.task)
+
+
+@props
+@given(table=table_st, holds=holds_st, i=st.integers(1, 5))
+def test_algorithm2_gives_every_hold_to_its_holder_besides_one_new_task(table, holds, i):
+    # a hold (priority 0: a defence, a re-announcement) is not a new task for its holder
+    both = alloc.merge(table, tuple(holds), 40)
+    out = alloc.allocate(both, "algorithm2", i)
+    assert {e.task: out[e.task] for e in holds} == {e.task: e.winner for e in holds}
+    assert {t: w for t, w in out.items() if t not in {e.task for e in holds}} == alloc.allocate(table, "algorithm2", i)
+
+
 @pytest.mark.parametrize("layout", ["2x103", "20x13"])
 def test_layouts_fit_one_frame_and_round_trip(layout):
     lay = LAYOUTS[layout]
@@ -281,20 +295,24 @@ def test_a_defence_goes_into_the_robots_own_contribution_never_after_it():
     other = Entry(0, 2, 1, 60000)
     # heard before robot 3 first transmits: the defence is part of what its flag stands for
     app.initial(4, 0)
-    assert mine in app.merge((), (worse,))
-    assert app.defences == {4: mine} and app._defending == [mine]
+    held = app._current(4)  # its hold: the entry it won task 4 on, as a hold (see node.alloc)
+    assert held[:3] == (4, 3, 0) and held.bid >= mine.bid
+    assert held in app.merge((), (worse,))
+    assert app.defences == {4: held} and app._defending == [held]
     app.defences.clear()
     # heard after: its flag is out, robots may complete the round without it: not now
     app.initial(5, 0)
     table = app.merge(app.merge((), (other,)), (worse,))
-    assert mine not in table and worse in table and app.defences == {4: mine}
+    assert held not in table and worse in table and app.defences == {4: held}
     app.finish(5, table, True, 0)  # the round gave task 4 to robot 1: kept, to defend next round
-    assert app.allocated[4] == 1 and app.exec.holds(4) and app.defences == {4: mine}
+    assert app.allocated[4] == 1 and app.exec.holds(4) and app.defences == {4: held}
     assert app.repairs[-1]["what"] == KEPT_DEFENDED
     route = list(app.exec.done)
+    # (robot 1 has another task before it: robot 3's hold is still the better one now)
+    app.plans[1].insert(0, (5, 0))
     app.initial(6, 0)
     table = app.merge((), (worse,))
-    assert mine in table  # in its next contribution: the better bid wins it back
+    assert held in table  # in its next contribution: the better bid wins it back
     app.finish(6, table, True, 0)
     assert app.allocated[4] == 3 and app.defences == {} and app.exec.done == route  # (where it was)
     # a defence that does not win the task back: dropped after its round, not set out yet
@@ -313,7 +331,7 @@ def test_an_entry_at_least_as_good_as_the_defence_settles_it():
     app.allocated[2], app.won_with[2] = 5, Entry(2, 5, 1, 64000)
     app.initial(1, 0)
     table = app.merge(app.merge((), (Entry(0, 2, 1, 60000),)), (Entry(2, 7, 1, 63000),))
-    assert app.defences == {2: Entry(2, 5, 1, 64000)} and not app._defending
+    assert app.defences == {2: Entry(2, 5, 0, 64000)} and not app._defending  # (as a hold)
     table = app.merge(table, (Entry(2, 6, 2, 64100),))  # a better claim arrived in the round too
     app.finish(1, table, True, 0)
     assert app.defences == {} and app.allocated[2] == 6
@@ -326,7 +344,7 @@ def test_a_pending_defence_of_a_robot_that_left_is_dropped_with_its_tasks():
     app.plans[5] = [(2, 0)]
     app.initial(1, 0)
     app.merge(app.merge((), (Entry(0, 2, 1, 60000),)), (Entry(2, 7, 1, 63000),))
-    assert app.defences == {2: Entry(2, 5, 1, 64000)}
+    assert list(app.defences) == [2] and app.defences[2][:3] == (2, 5, 0) and app.defences[2].bid >= 64000
     app._repool(5, 1)  # robot 5 left: task 2 is back in the pool, nobody defends it for 5
     assert 2 not in app.allocated and app.defences == {}
 
@@ -475,10 +493,11 @@ def test_an_aata_page_fits_one_frame_for_every_fleet_size():
 # small fleets of a perfect channel (the agreement study's) in which one robot completed rounds
 # alone: its final frames all collided (at the others, with the frames of a robot that answered
 # the same receptions in the same slots), it set out for a task it won, and the others, who ran
-# the round again without its bid, gave the task to another robot, which set out too
-LONE_COMPLETIONS = [("dbta", 4, 24, 5067, "continuous"), ("dbta", 5, 19, 7437, "static"),
-                    ("ibta", 4, 8, 2957, "spiking"), ("ibta", 4, 23, 306, "spiking"),
-                    ("pdbta", 4, 10, 5138, "static"), ("pdbta", 5, 8, 6127, "static")]
+# the round again without its bid, gave the task to another robot, which set out too. (Two more,
+# DBTA 5 robots 19 tasks seed 7437 and PDBTA 5 robots 8 tasks seed 6127, do every task once
+# without the echo too since holds compete with what their holder has left: DbtaApp._current)
+LONE_COMPLETIONS = [("dbta", 4, 24, 5067, "continuous"), ("ibta", 4, 8, 2957, "spiking"),
+                    ("ibta", 4, 23, 306, "spiking"), ("pdbta", 4, 10, 5138, "static")]
 
 
 FLEET_KEYS = ("duplicated_tasks", "tasks_lost", "conflicts", "unallocated", "tasks_completed", "per_round")

@@ -3,6 +3,7 @@ allocation that survives them (inproc; the zenoh equivalents are in test_zenoh.p
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import re
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 
 from analysis import log, replay
 from analysis import summary as summary_mod
+from node import alloc as alloc_mod
 from node.alloc import Entry
 from node.allocapp import AataApp, DbtaApp
 from node.apps import MaxApp
@@ -335,7 +337,9 @@ def test_line_kill_restart_partition_heal(tmp_path):
     data = json.loads(re.search(r"<script type='application/json' id='report-data'>(.*?)</script>", page).group(1))
     assert data["robot_states"]["3"] == "killed, then rejoined"
     split = [R for R in data["rounds"] if len(R["components"]) > 1]
-    assert split and all(R["faults"] for R in split)  # the line split only while robot 3 was dead or cut
+    # the line split only while robot 3 was dead or cut, or asleep after its restart at round 8
+    # (a later life sleeps to the next watch round, 10)
+    assert split and all(R["faults"] or 8 <= R["round"] < 10 for R in split), [R["round"] for R in split]
     assert any(f.startswith("partition") for R in split for f in R["faults"])
 
 
@@ -768,3 +772,92 @@ def test_aata_a_handover_of_more_tasks_than_a_frame_holds_takes_a_window_per_wat
         run_watch_round(apps, w * every)
         assert apps[1].waiting == (w < 4), w  # asked at 10; windows at 20, 30, 40
     assert sorted(apps[1].allocated) == mine and len(apps[1].handed_over) == 3
+
+
+# --- DBTA/IBTA: a restarted robot does not take tasks others are doing -----------------------------
+
+def dbta_app(node: int = 0, protocol: str = "chaos"):
+    sc = parse(SLEEPERS.format(name="d", seed=4, n=3, layout="line", columns="", interference=45.0, tasks=6,
+                               pattern="static", area=400.0, strategy="dbta", rounds=200, alloc=""), "d.toml")
+    sc = dataclasses.replace(sc, protocol=protocol)
+    return sc, DbtaApp(node, sc, sc.task_list(), (0.0, 0.0), 4500, node == 0)
+
+
+@pytest.mark.parametrize("protocol", ["chaos", "netflood"])
+def test_a_held_task_competes_with_the_completion_its_holder_has_left(protocol):
+    sc, app = dbta_app(protocol=protocol)
+    first, second = sc.task_list()[:2]
+    # won on poor bids in round 0: it sets out for the first at once, the second comes after
+    app.apply({first.id: 0, second.id: 0}, 0, {first.id: Entry(first.id, 0, 1, 1000),
+                                                second.id: Entry(second.id, 0, 2, 900)}, 0)
+    (_a, s1, f1), (_b, s2, f2) = app.exec.done
+    assert s1 == 0 and s2 == f1
+    now = f1 // 2  # half way to the first task
+    app.initial(40, now)
+    left = alloc_mod.utility((f2 - now) / 1e6)
+    later = Entry(second.id, 1, 1, left - 5)  # a newcomer that would finish the second later
+    sooner = Entry(second.id, 1, 1, left + 5)
+    beaten = [app._beaten((e,)) for e in (later, sooner, Entry(first.id, 1, 1, 65_000))]
+    if protocol == "chaos":
+        # a hold (priority 0) with what the holder has left; the best bid for a task under way
+        assert beaten == [[Entry(second.id, 0, 0, left)], [], [Entry(first.id, 0, 0, alloc_mod.MAX_BID)]]
+    else:  # netflood's asynchronous robots keep the bids as they were made (measured that way)
+        assert beaten == [[], [], []]
+
+
+def test_a_restarted_dbta_robot_sleeps_to_the_next_watch_round_and_sets_out_a_round_late():
+    sc, first = dbta_app(1)
+    every = sc.membership.watch_every_rounds
+    assert first.wants_round(0, 0)  # a first life takes part at once
+    _sc, later = dbta_app(1)
+    born = 2 * every + 3
+    period = sc.chaos.period_ms * 1000
+    assert not any(later.wants_round(r, r * period) for r in range(born, 3 * every))
+    assert later.wants_round(3 * every, 3 * every * period)
+    later.initial(3 * every, 3 * every * period)
+    task = sc.task_list()[0]  # arrived before it woke: someone may be doing it
+    later.apply({task.id: 1}, 3 * every * period + 10_000, {task.id: Entry(task.id, 1, 1, 60_000)}, 3 * every)
+    (_t, start, _f), = later.exec.done
+    assert start == later._latest_assign_us(3 * every + 1)  # after the round in which a defence comes
+    # a defence in that round gives the task back to its holder: dropped, not done twice
+    later.apply({task.id: 0}, (3 * every + 1) * period + 300_000, {task.id: Entry(task.id, 0, 1, 61_000)},
+                3 * every + 1)
+    assert not later.exec.done and later.repairs[-1]["what"] == "dropped"
+
+
+def test_a_restarted_robot_alone_for_good_still_does_the_tasks_nobody_else_can():
+    # everyone else is dead: after repool_rounds watch rounds in which it heard nobody, the new
+    # life bids for the tasks that arrived before it woke, and does them (again, maybe: it cannot
+    # know which the dead finished)
+    faults = kill_restart(1, 3, 7) + '\n[[faults]]\nkind = "kill"\nrobot = 0\nat_round = 2\n'
+    sc, s = run_sleepers(name="alone", seed=33, n=2, layout="line", columns="", interference=35.0, tasks=4,
+                         pattern="static", area=200.0, strategy="dbta", rounds=90, faults=faults)
+    assert s["tasks_lost"] == 0 and s["tasks_completed"] == 4, s["lost"]
+    robot = next(r for r in inproc.run(sc) if r.id == 1).result()
+    later = robot["lives"][1]["from_tick"]
+    starts = [s0 for _t, s0, _f in robot["queue"] if s0 >= later * sc.chaos.slot_us]
+    # it set out only after watch rounds 10, 20 and 30 heard nobody
+    assert len(starts) == 4 and min(starts) >= sc.chaos.round_start_tick(30) * sc.chaos.slot_us
+
+
+# small fleets of the agreement study's --restarts (one robot killed and restarted, watch rounds
+# on) in which the new life and another robot did a task twice: with DBTA or IBTA before
+# 2026-12-24, or with a build of the fix that lacked one of its rules (DBTA: the first two without
+# holds refreshed to what the holder has left or without setting out a round late; the third
+# also when not bidding until the watch round instead of sleeping to it; the fifth without
+# priority-0 holds; the sixth with the best bid for a task under way taken from anyone's replay;
+# the last two without waiting for 3 lonely watch rounds alone in its view)
+RESTARTED = [(2, 7, 857, "continuous", 1, 14, 38), (6, 12, 5063, "spiking", 4, 37, 39),
+             (9, 14, 8780, "static", 8, 13, 15), (3, 8, 1655, "static", 0, 9, 25),
+             (5, 10, 487, "static", 4, 33, 38), (6, 1, 9803, "spiking", 0, 3, 20),
+             (7, 19, 6350, "static", 5, 26, 46), (5, 26, 8387, "continuous", 4, 12, 19)]
+
+
+@pytest.mark.parametrize("strategy", ["dbta", "ibta"])
+@pytest.mark.parametrize("case", RESTARTED)
+def test_a_restarted_robot_leaves_alone_the_tasks_others_are_doing(strategy, case):
+    from analysis.agreement_study import restarted
+
+    s = restarted(strategy, *case)
+    assert s["duplicated_tasks"] == s["tasks_lost"] == s["unallocated"] == s["rounds_disagreeing"] == 0, s
+    assert s["tasks_completed"] == case[1]
