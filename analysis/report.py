@@ -186,6 +186,23 @@ class _Scan:
                 self.present[r].add(node)
 
 
+def _restart_sleeps(sc) -> dict[int, list[tuple[int, int]]]:
+    """Robot -> (first round, watch round it wakes in) of each restart whose new life sleeps to
+    the next watch round (DBTA, IBTA, PDBTA, RDBTA with watch rounds: DbtaApp.wants_round)."""
+    m = sc.membership
+    if sc.chaos.app != "alloc" or sc.allocation.kind == "aata" or not (m.enabled and m.watch_every_rounds):
+        return {}
+    c, every = sc.chaos, m.watch_every_rounds
+    out: dict[int, list[tuple[int, int]]] = defaultdict(list)
+    for f, (t0, _t1) in zip(sc.faults, sc.fault_plan().ticks):
+        if f.kind == "restart":
+            first = c.round_of(t0) + (c.round_start_tick(c.round_of(t0)) != t0)
+            wake = -(-first // every) * every
+            if wake > first:
+                out[f.robot].append((first, wake))
+    return out
+
+
 def _fault_windows(sc) -> list[tuple[str, int, int | None, int | None]]:
     """(description, first round, round it ended or None, robot or None) of every kill and partition:
     a kill lasts until the robot's next restart."""
@@ -204,6 +221,7 @@ def _fault_windows(sc) -> list[tuple[str, int, int | None, int | None]]:
 def _round_data(sc, s: dict, scan: _Scan, mobile: bool) -> tuple[list[dict], list[str]]:
     n = sc.n
     windows = _fault_windows(sc)
+    asleep = _restart_sleeps(sc)
     notes = []
     rounds = []
     for x in s["per_round"]:
@@ -239,7 +257,10 @@ def _round_data(sc, s: dict, scan: _Scan, mobile: bool) -> tuple[list[dict], lis
         for k in range(n):
             if k not in scan.present.get(r, set()):
                 why = [d for d, rob in in_force if rob == k]
-                absent[k] = f"killed ({why[0]})" if why else "no records (crashed, or not started)"
+                wake = [w for r0, w in asleep.get(k, []) if r0 <= r < w]
+                absent[k] = (f"killed ({why[0]})" if why else
+                             f"restarted, asleep until watch round {wake[0]}" if wake else
+                             "no records (crashed, or not started)")
         pos = None
         if mobile:
             pos = {k: [round(c, 2) for c in position_at(t, r)] for k, t in scan.tracks.items() if t}

@@ -524,9 +524,9 @@ class DbtaApp(_Allocating):
         was done twice. A robot restarted with no memory bids for every task it sees, so this
         was common (``python -m analysis.agreement_study --restarts``; docs/membership.md,
         "Restarted robots"). The holder's finish is exact at the holder, and an upper bound (its
-        plan replayed) at the others, so nobody claims more than the holder can do. A task the holder has set out for (or done) gets the best bid from
-        the holder: it keeps the task anyway (:meth:`apply`), so giving it to another robot only
-        has it done twice. (Only the holder knows when it set out: the others' replay does not
+        plan replayed) at the others, so nobody claims more than the holder can do. A task the
+        holder has set out for (or done) gets the best bid from the holder: it keeps the task
+        anyway (:meth:`apply`), so giving it to another robot only has it done twice. (Only the holder knows when it set out: the others' replay does not
         know that a restarted robot sets out a round late, and taking their bound for it, they
         gave a task back to the new life that its holder was doing.)"""
         w = self.won_with[task]

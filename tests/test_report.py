@@ -87,12 +87,17 @@ def test_each_round_shows_who_was_dead_and_the_partition(fault_run):
     for r in range(3, 8):
         assert rounds[r]["absent"]["3"].startswith("killed (kill robot 3"), rounds[r]["absent"]
         assert set(rounds[r]["states"][3]) == {"0"}  # an empty timeline row
-    assert "3" not in rounds[9]["absent"]
+    # then, restarted, it sleeps to the next watch round (DBTA), and the page says that too
+    assert [rounds[r]["absent"]["3"] for r in (8, 9)] == ["restarted, asleep until watch round 10"] * 2
+    assert "3" not in rounds[10]["absent"]
     assert data["robot_states"]["3"] == "killed, then rejoined"
-    # the partition: two components and the fault in force while it lasts, one component after the heal
+    # the partition: no component across the cut and the fault in force while it lasts (a side can
+    # split further in a round whose frames collided), one component after the heal
     cut = [r for r, R in rounds.items() if any(f.startswith("partition") for f in R["faults"])]
     assert cut and min(cut) == 15 and max(cut) == 24
-    assert all(len(rounds[r]["components"]) == 2 for r in cut if r >= 16)
+    for r in cut:
+        assert not any(set(c) & {0, 1, 2, 3} and set(c) & {4, 5, 6, 7} for c in rounds[r]["components"]), r
+    assert sum(len(rounds[r]["components"]) == 2 for r in cut) >= len(cut) - 2
     assert len(rounds[max(cut) + 2]["components"]) == 1
     assert any("heal" in e for e in rounds[25]["events"])
 
