@@ -478,11 +478,13 @@ class DbtaApp(_Allocating):
         """What every round's start sets: its time (for holds), its bids."""
         self._round_us, self._bounds = now_us, {}
         self._prefs = self._my_prefs(now_us)
-        if self._woke_us is not None and self.view == 1 << self.node and self._lonely < self.cfg.repool_rounds:
+        if self._woke_us is not None and self.view == 1 << self.node and self._lonely < self.cfg.repool_rounds \
+                and self.watch_enabled():
             # a later life alone in its view bids for (or claims) the tasks that arrived before it
             # woke only once it has heard nobody in repool_rounds watch rounds (when the others,
             # if alive, are on): it had done them alone while the others did, and a view of one
-            # at a watch round only says that it heard nobody in the rounds before
+            # at a watch round only says that it heard nobody in the rounds before. (Without
+            # watch rounds the others, once stopped, never come back: it bids at once)
             self._prefs = [(b, t) for b, t in self._prefs if self.by_id[t].arrival_us >= self._woke_us]
             self.claims = [c for c in self.claims if self.by_id[c.task].arrival_us >= self._woke_us]
 

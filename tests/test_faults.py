@@ -838,6 +838,11 @@ def test_a_restarted_robot_alone_for_good_still_does_the_tasks_nobody_else_can()
     starts = [s0 for _t, s0, _f in robot["queue"] if s0 >= later * sc.chaos.slot_us]
     # it set out only after watch rounds 10, 20 and 30 heard nobody
     assert len(starts) == 4 and min(starts) >= sc.chaos.round_start_tick(30) * sc.chaos.slot_us
+    # without watch rounds nobody would ever come to hear it: it bids at once, and does them all
+    sc, s = run_sleepers(name="alone", seed=33, n=2, layout="line", columns="", interference=35.0, tasks=4,
+                         pattern="static", area=200.0, strategy="dbta", rounds=90,
+                         faults=faults + "\n[membership]\nwatch_every_rounds = 0\n")
+    assert s["tasks_lost"] == 0 and s["tasks_completed"] == 4, s["lost"]
 
 
 # small fleets of the agreement study's --restarts (one robot killed and restarted, watch rounds
