@@ -267,16 +267,20 @@ class _Allocating:
     def exec_finishes(self) -> list[tuple[int, int]]:
         return [(t, f) for t, _s, f in self.exec.done]
 
+    def _not_surely_done(self, j: int, heard: int | None) -> tuple[int, list[tuple[int, int]]]:
+        """(alive until, [(task, finish bound)]): robot j's tasks in my view that it may not have
+        finished, if it was last known alive at the start of round ``heard`` (None: not known)."""
+        alive_until = self.scenario.chaos.round_start_tick(heard) * self.slot_us if heard is not None else 0
+        return alive_until, [(t, f) for t, f in self.replay_plan(j) if f > alive_until and self.allocated.get(t) == j]
+
     def _repool(self, j: int, r: int) -> None:
         """Robot j left: its tasks not surely finished go back to the pool."""
-        heard = self.last_heard.get(j)
-        alive_until = self.scenario.chaos.round_start_tick(heard) * self.slot_us if heard is not None else 0
-        for task, finish in self.replay_plan(j):
-            if finish > alive_until and self.allocated.get(task) == j:
-                del self.allocated[task]
-                self.won_with.pop(task, None)
-                self.repooled.append({"task": task, "from": j, "round": r, "alive_until_us": alive_until,
-                                      "finish_bound_us": finish})
+        alive_until, tasks = self._not_surely_done(j, self.last_heard.get(j))
+        for task, finish in tasks:
+            del self.allocated[task]
+            self.won_with.pop(task, None)
+            self.repooled.append({"task": task, "from": j, "round": r, "alive_until_us": alive_until,
+                                  "finish_bound_us": finish})
         self.plans.pop(j, None)
 
     def available(self, now_us: int) -> list[Task]:
@@ -917,7 +921,8 @@ class AataApp(_Allocating):
         self._heard_pages = 0  # the AND of this epoch's confirm rounds' values so far
         # handing a restarted robot the tasks its last life held (see _watch_value)
         self.waiting = False  # a later life that has not been handed its last life's tasks yet
-        self._windows = max(1, -(-len(tasks) // self._handover_capacity()))
+        self._cap = self._handover_capacity()  # tasks per window of a handover
+        self._windows = max(1, -(-len(tasks) // self._cap))
         self._handed: set[int] = set()  # the windows of its handover it has had
         self._waiting_seen = 0  # the robots waiting in the last watch round this robot completed
         self._serve: tuple[int, int] | None = None  # (robot, first round of its life): hand it its tasks
@@ -1144,7 +1149,7 @@ class AataApp(_Allocating):
             s, born = self._serve
             win = (r // self.scenario.membership.watch_every_rounds) % self._windows
             v[hdr:bits] = struct.pack("<HBH", s + 1, win, self._check("handover", s, win))
-            cap = self._handover_capacity()
+            cap = self._cap
             tasks = [t for t in self._last_life_tasks(s, born) if self._task_index[t] // cap == win]
             others = [t for t, w in self.allocated.items() if w != s and self._task_index[t] // cap == win]
             for t, at in [(t, bits) for t in tasks] + [(t, bits + cap // 8) for t in others]:
@@ -1156,9 +1161,7 @@ class AataApp(_Allocating):
     def _last_life_tasks(self, s: int, born: int) -> list[int]:
         """The tasks this robot holds allocated to robot ``s`` that the life of ``s`` before the
         one that began in round ``born`` may not have finished."""
-        heard = self._heard_before(s, born)
-        alive_until = self.scenario.chaos.round_start_tick(heard) * self.slot_us if heard is not None else 0
-        return sorted(t for t, f in self.replay_plan(s) if f > alive_until and self.allocated.get(t) == s)
+        return sorted(t for t, _f in self._not_surely_done(s, self._heard_before(s, born))[1])
 
     def _heard_before(self, j: int, r: int) -> int | None:
         """The last round before ``r`` in which this robot heard robot ``j`` (None: not known)."""
@@ -1188,7 +1191,7 @@ class AataApp(_Allocating):
             # (the last life's tasks of this window that were not handed over were finished)
             s, born, win, tasks = served
             since = self.scenario.chaos.round_start_tick(born) * self.slot_us
-            cap = self._handover_capacity()
+            cap = self._cap
             self.plans[s] = [p for p in self.plans.get(s, []) if p[0] not in tasks and
                              (p[1] >= since or self._task_index[p[0]] // cap != win)] + \
                 [(t, self._latest_assign_us(r)) for t in tasks]
@@ -1205,7 +1208,7 @@ class AataApp(_Allocating):
         h1, win, chk = struct.unpack("<HBH", value[hdr:bits])
         if self.waiting and h1 == self.node + 1 and chk == self._check("handover", self.node, win) \
                 and win < self._windows and win not in self._handed:
-            cap = self._handover_capacity()
+            cap = self._cap
             held = int.from_bytes(value[bits:bits + cap // 8], "little")
             held &= ~int.from_bytes(value[bits + cap // 8:bits + cap // 4], "little")
             got = [self.tasks[win * cap + k].id for k in range(min(cap, len(self.tasks) - win * cap)) if held >> k & 1]
