@@ -188,16 +188,17 @@ class _Scan:
 
 def _restart_sleeps(sc) -> dict[int, list[tuple[int, int]]]:
     """Robot -> (first round, watch round it wakes in) of each restart whose new life sleeps to
-    the next watch round (DBTA, IBTA, PDBTA, RDBTA with watch rounds: DbtaApp.wants_round)."""
-    m = sc.membership
-    if sc.chaos.app != "alloc" or sc.allocation.kind == "aata" or not (m.enabled and m.watch_every_rounds):
+    the next watch round (DBTA, IBTA, PDBTA, RDBTA: node.allocapp.wakes_in)."""
+    from node.allocapp import wakes_in
+
+    if sc.chaos.app != "alloc" or sc.allocation.kind == "aata":
         return {}
-    c, every = sc.chaos, m.watch_every_rounds
+    c = sc.chaos
     out: dict[int, list[tuple[int, int]]] = defaultdict(list)
     for f, (t0, _t1) in zip(sc.faults, sc.fault_plan().ticks):
         if f.kind == "restart":
             first = c.round_of(t0) + (c.round_start_tick(c.round_of(t0)) != t0)
-            wake = -(-first // every) * every
+            wake = wakes_in(sc, first)
             if wake > first:
                 out[f.robot].append((first, wake))
     return out

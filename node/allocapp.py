@@ -376,6 +376,18 @@ class _Allocating:
         return True
 
 
+def wakes_in(scenario: Scenario, first: int) -> int:
+    """The round a DBTA-family life whose first round is ``first`` takes part from: a later life
+    (restarted with no memory) sleeps to the next watch round, if there are watch rounds. Alone
+    in its view until then when the others slept (between watch rounds), it allocated to itself
+    every task it saw, and set out for those others were doing. (The report names the sleep.)"""
+    m = scenario.membership
+    every = m.watch_every_rounds
+    if first == 0 or not (every and m.enabled):
+        return first
+    return -(-first // every) * every
+
+
 class DbtaApp(_Allocating):
     """DBTA_i (and IBTA: one independent bid, each task to its max bidder)."""
 
@@ -434,10 +446,7 @@ class DbtaApp(_Allocating):
     def wants_round(self, r: int, now_us: int) -> bool:
         self._watch = False
         if not self._woke:
-            if r > 0 and self.watch_enabled() and not self.watch_round(r):
-                # a later life (restarted with no memory) sleeps to the next watch round. Alone
-                # in its view until then when the others slept (between watch rounds), it
-                # allocated to itself every task it saw, and set out for those others were doing
+            if r < wakes_in(self.scenario, r):
                 return False
             self._woke = True
             self._woke_us = now_us if r > 0 else None
