@@ -11,6 +11,7 @@ under Cooja; olafland/chaos: N_TX_COMPLETE = 5, 3..7-slot timeout, 2 s period).
 from __future__ import annotations
 
 import functools
+import json
 import math
 import tomllib
 from bisect import bisect_right
@@ -24,7 +25,7 @@ from .protocols.membership import MembershipConfig
 from .mobility import MOBILITY
 from .radio import MODELS, RadioModel, interferes, link
 from .runtime.faults import Fault, FaultPlan, check_fit, parse_faults
-from .tasks import PATTERNS, TasksConfig
+from .tasks import PATTERNS, TasksConfig, load_task_file, read_side_file
 
 STRATEGIES = ("none", "dbta", "ibta", "aata", "dbta1", "dbta2", "dbta3", "dbta4", "dbta5",
               "pdbta", "pdbta1", "pdbta2", "pdbta3", "pdbta4", "pdbta5",
@@ -662,13 +663,8 @@ def _check_frames(s: Scenario) -> None:
 
 def _robot_file(source: str, name: str) -> tuple[tuple[float, float], ...]:
     """Robot start positions from JSON: [[x, y], ...] or {"robots": [...]}, relative to the scenario."""
-    import json
-
-    path = Path(name)
-    if not path.is_absolute() and not source.startswith("<"):
-        path = Path(source).parent / path
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_side_file(_side_path(source, name)))
         if isinstance(data, dict):
             data = data["robots"]
         return _points(data)
@@ -676,7 +672,68 @@ def _robot_file(source: str, name: str) -> tuple[tuple[float, float], ...]:
         raise ScenarioError(source, "robots.file", "a readable JSON list of [x, y] robot positions", str(e)) from None
 
 
-def parse(text: str, source: str = "<string>") -> Scenario:
+def _side_path(source: str, name: str) -> Path:
+    """A file a scenario names: relative to the scenario's own folder."""
+    path = Path(name)
+    if not path.is_absolute() and not source.startswith("<"):
+        path = Path(source).parent / path
+    return path
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)  # (a float's repr reads back as the same float; inf and nan are TOML's too)
+    if isinstance(v, str):  # (JSON's escapes are TOML's; DEL must be escaped in TOML, not in JSON)
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML for {type(v).__name__}")
+
+
+def _toml_key(k: str) -> str:
+    return k if k and all(c.isascii() and (c.isalnum() or c in "_-") for c in k) else _toml_value(k)
+
+
+def toml_text(data: dict, comment: str = "") -> str:
+    """TOML for the data of a scenario file (sections of values, and [[faults]] tables)."""
+    printable = "".join(c if c == "\t" or c >= " " and c != "\x7f" else "?" for c in comment)  # (TOML's comments)
+    lines = [f"# {line}" for line in printable.splitlines()]
+    for name, section in data.items():
+        tables = section if isinstance(section, list) else [section]
+        for table in tables:
+            key = _toml_key(name)
+            lines += ["", f"[[{key}]]" if isinstance(section, list) else f"[{key}]"]
+            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _self_contained(s: Scenario, data: dict) -> Scenario:
+    """The scenario with the text of a file that holds what robots.file and tasks.file held (what
+    a run records, so that its log replays without them, and whatever becomes of them)."""
+    data = {k: (list(v) if isinstance(v, list) else dict(v)) for k, v in data.items()}
+    data.setdefault("scenario", {})["name"] = s.name
+    if "file" in data.get("robots", {}):
+        robots = data["robots"]
+        del robots["file"]
+        robots.setdefault("layout", "explicit")
+        robots["positions_m"] = [list(p) for p in s.robots.positions_m]
+    if "file" in data.get("tasks", {}):
+        tasks = data["tasks"]
+        del tasks["file"]
+        tasks["positions_m"] = [list(p) for p in s.tasks.positions_m]
+        tasks["arrivals_s"] = list(s.tasks.arrivals_s)
+    note = f"{s.source}, with what its robots.file and tasks.file held written in"
+    return replace(s, text=toml_text({"scenario": data.pop("scenario"), **data}, note))
+
+
+def parse(text: str, source: str = "<string>", read_files: bool = True) -> Scenario:
+    """A scenario from TOML text. ``read_files``: read the files it names (robots.file,
+    tasks.file), relative to ``source``'s folder; False for the scenario a log recorded, which is
+    untrusted and self-contained (a run records what those files held, see _self_contained)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -692,6 +749,11 @@ def parse(text: str, source: str = "<string>") -> Scenario:
         raise ScenarioError(source, field_name, expected, got, has_got=got is not None) from None
     meta = _section(source, data, "scenario")
     robots = _section(source, data, "robots")
+    for name in ("robots", "tasks"):
+        if isinstance(data.get(name), dict) and "file" in data[name] and not read_files:
+            raise ScenarioError(source, f"{name}.file", "no file named: a log's scenario holds what its files held "
+                                "(a log recorded before 2026-12-24 did not, and this tool does not open files a log "
+                                "names)", data[name]["file"])
     if "file" in robots:
         robots["positions_m"] = _robot_file(source, robots.pop("file"))
         robots.setdefault("layout", "explicit")
@@ -713,24 +775,30 @@ def parse(text: str, source: str = "<string>") -> Scenario:
     if "count" not in robots and s.robots.layout == "explicit":
         s = replace(s, robots=replace(s.robots, count=len(s.robots.positions_m)))
     if s.tasks.pattern == "explicit":
-        try:
-            n = len(s.task_list())
-        except (OSError, ValueError, KeyError, TypeError, IndexError, RecursionError) as e:
-            raise ScenarioError(source, "tasks.file", "a readable JSON list of [x, y] or [x, y, arrival_s] "
-                                "(or {\"tasks\": [{\"x_m\", \"y_m\", \"arrival_s\"}]})", str(e)) from None
-        s = replace(s, tasks=replace(s.tasks, count=n))
+        if s.tasks.file:
+            if s.tasks.positions_m or s.tasks.arrivals_s:
+                raise ScenarioError(source, "tasks.file", "tasks.file or tasks.positions_m (and arrivals_s), "
+                                    "not both", has_got=False)
+            try:
+                pos, arr = load_task_file(_side_path(source, s.tasks.file))
+            except (OSError, ValueError, KeyError, TypeError, IndexError, RecursionError) as e:
+                raise ScenarioError(source, "tasks.file", "a readable JSON list of [x, y] or [x, y, arrival_s] "
+                                    "(or {\"tasks\": [{\"x_m\", \"y_m\", \"arrival_s\"}]})", str(e)) from None
+            s = replace(s, tasks=replace(s.tasks, positions_m=tuple(pos), arrivals_s=tuple(arr)))
+        s = replace(s, tasks=replace(s.tasks, count=len(s.task_list())))
     s = _fit_slot(s)
     _check_cross(s)
+    if "file" in data.get("robots", {}) or "file" in data.get("tasks", {}):
+        s = _self_contained(s, data)
     return s
 
 
 def load(path: str | Path) -> Scenario:
     p = Path(path)
     try:
-        text = p.read_bytes().decode("utf-8").removeprefix("\ufeff")  # (a BOM: saved by a Windows editor)
+        text = read_side_file(p)
     except OSError as e:
         raise ScenarioError(str(p), "(file)", "a readable TOML file", e.strerror, ) from None
-    except UnicodeDecodeError as e:
-        raise ScenarioError(str(p), "(file)", "a UTF-8 text file (TOML)",
-                            f"byte {e.start} is not UTF-8: binary data?", ) from None
+    except ValueError as e:
+        raise ScenarioError(str(p), "(file)", "a regular UTF-8 text file (TOML) of at most 64 MiB", str(e)) from None
     return parse(text, str(p))

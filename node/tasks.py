@@ -61,15 +61,35 @@ def batch_sizes(cfg: TasksConfig, seed: int) -> list[int]:
     return sizes
 
 
-def load_explicit(cfg: TasksConfig, base: Path | None) -> tuple[list[tuple[float, float]], list[float]]:
-    """Positions and arrival times from the scenario or from ``file`` (JSON: a list of
-    [x, y] or [x, y, arrival_s], or {"tasks": [...]})."""
-    if not cfg.file:
-        return list(cfg.positions_m), list(cfg.arrivals_s)
-    path = Path(cfg.file)
-    if base is not None and not path.is_absolute():
-        path = base / path
-    data = json.loads(path.read_text())
+SIDE_FILE_LIMIT = 64 << 20  # bytes: a scenario, or a file it names (tasks.file, robots.file)
+
+
+def read_side_file(path: Path, limit: int = SIDE_FILE_LIMIT) -> str:
+    """The text of a regular file of at most ``limit`` bytes (OSError or ValueError if not). A
+    FIFO or a device named as a scenario's file hung the loader or filled the memory."""
+    import os
+    import stat
+
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # (a FIFO: no wait for a writer)
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ValueError("a directory, not a file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError("not a regular file (a device, FIFO or socket)")
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise ValueError(f"larger than {limit >> 20} MiB")
+    try:
+        return data.decode("utf-8").removeprefix("\ufeff")  # (a BOM: saved by a Windows editor)
+    except UnicodeDecodeError as e:
+        raise ValueError(f"byte {e.start} is not UTF-8: binary data?") from None
+
+
+def load_task_file(path: Path) -> tuple[list[tuple[float, float]], list[float]]:
+    """Positions and arrival times from a task file (JSON: a list of [x, y] or
+    [x, y, arrival_s], or {"tasks": [...]})."""
+    data = json.loads(read_side_file(path))
     if isinstance(data, dict):
         if set(data) != {"tasks"}:
             raise ValueError(f"an object with one key, 'tasks', got keys {sorted(data)}")
@@ -92,6 +112,17 @@ def load_explicit(cfg: TasksConfig, base: Path | None) -> tuple[list[tuple[float
         pos.append((float(x), float(y)))
         arr.append(float(a))
     return pos, arr
+
+
+def load_explicit(cfg: TasksConfig, base: Path | None) -> tuple[list[tuple[float, float]], list[float]]:
+    """Positions and arrival times from the scenario, or from ``file`` if the scenario holds none
+    (the loader writes a file's tasks into the scenario: see node.scenario.parse)."""
+    if cfg.positions_m or not cfg.file:
+        return list(cfg.positions_m), list(cfg.arrivals_s)
+    path = Path(cfg.file)
+    if base is not None and not path.is_absolute():
+        path = base / path
+    return load_task_file(path)
 
 
 def generate(cfg: TasksConfig, seed: int, base: Path | None = None) -> list[Task]:

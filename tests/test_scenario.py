@@ -378,3 +378,98 @@ def test_one_robots_interferers_are_its_row_of_the_whole_table(name, robots):
     sc = scenario_mod.load(f"scenarios/{name}").with_overrides(robots=robots)
     table = sc.interference_neighbours()
     assert all(sc.interferers_of(i) == table[i] for i in range(sc.n))
+
+
+# --- files a scenario names, and what a run records of them ---------------------------------------
+
+FILES_TOML = ('[scenario]\nname = "files"\ndescription = "a \\"quoted\\" ünïcode line"\n[robots]\nfile = "r.json"\n'
+              '[radio]\nrange_m = 25.0\ninterference_range_m = 35.0\n[tasks]\npattern = "explicit"\nfile = "t.json"\n'
+              '[allocation]\nstrategy = "dbta"\nmax_rounds = 20\n[[faults]]\nkind = "kill"\nrobot = 1\nat_round = 3\n')
+
+
+def test_a_scenario_that_names_files_records_what_they_held(tmp_path):
+    # a run records the scenario's text: it held only the file names, so its log replayed with
+    # whatever the files held by then (or not at all, once they were gone)
+    (tmp_path / "r.json").write_text("[[0, 0], [20, 0], [0, 20], [20, 20]]")
+    (tmp_path / "t.json").write_text('[[900, 900], [800, 20, 1.5], {"x_m": 30, "y_m": 700.25}]')
+    p = tmp_path / "s.toml"
+    p.write_text(FILES_TOML)
+    sc = scenario_mod.load(p)
+    (tmp_path / "r.json").unlink()
+    (tmp_path / "t.json").write_text("[[1, 1]]")
+    again = scenario_mod.parse(sc.text, sc.source, read_files=False)
+    assert again.task_list() == sc.task_list() and len(sc.task_list()) == 3
+    assert again.positions() == sc.positions() == [(0.0, 0.0), (20.0, 0.0), (0.0, 20.0), (20.0, 20.0)]
+    assert (again.name, again.description, again.faults, again.allocation) == \
+        (sc.name, sc.description, sc.faults, sc.allocation)
+    body = again.text.split("\n", 1)[1]  # (after the comment naming the source)
+    assert "r.json" not in body and "t.json" not in body and "file =" not in body
+
+
+def test_a_logs_scenario_that_names_a_file_is_refused_without_opening_it(tmp_path):
+    (tmp_path / "t.json").write_text("[[1, 1]]")
+    for section, text in (("tasks", '[allocation]\nstrategy = "dbta"\n[tasks]\npattern = "explicit"\nfile = "t.json"\n'),
+                          ("robots", '[robots]\nfile = "t.json"\n')):
+        with pytest.raises(ScenarioError) as ei:
+            scenario_mod.parse(text, str(tmp_path / "s.toml"), read_files=False)
+        assert ei.value.field == f"{section}.file" and "a log's scenario holds what its files held" in str(ei.value)
+
+
+@pytest.mark.parametrize("what", ["fifo", "device", "directory", "huge"])
+def test_a_scenario_or_a_file_it_names_that_is_not_a_small_regular_file_is_refused(tmp_path, what, monkeypatch):
+    # a FIFO hung the loader (it waited for a writer), /dev/zero filled the memory
+    import os
+
+    from node import tasks as tasks_mod
+
+    if what == "fifo":
+        target = tmp_path / "fifo"
+        os.mkfifo(target)
+    elif what == "device":
+        target = Path("/dev/zero")
+    elif what == "directory":
+        target = tmp_path / "dir"
+        target.mkdir()
+    else:
+        target = tmp_path / "big.json"
+        target.write_text("[" + ", ".join(["[1, 1]"] * 2000) + "]")
+        monkeypatch.setattr(tasks_mod, "SIDE_FILE_LIMIT", 1000)
+        monkeypatch.setattr(tasks_mod.read_side_file, "__defaults__", (1000,))
+    for section, text in (("tasks", f'[allocation]\nstrategy = "dbta"\n[tasks]\npattern = "explicit"\nfile = "{target}"\n'),
+                          ("robots", f'[robots]\nfile = "{target}"\n')):
+        p = tmp_path / "s.toml"
+        p.write_text(text)
+        with pytest.raises(ScenarioError) as ei:
+            scenario_mod.load(p)
+        assert ei.value.field == f"{section}.file", str(ei.value)
+    with pytest.raises(ScenarioError) as ei:  # the scenario itself
+        scenario_mod.load(target)
+    assert ei.value.field == "(file)", str(ei.value)
+
+
+def test_two_ways_to_give_the_tasks_are_refused(tmp_path):
+    (tmp_path / "t.json").write_text("[[1, 1]]")
+    p = tmp_path / "s.toml"
+    p.write_text('[allocation]\nstrategy = "dbta"\n[tasks]\npattern = "explicit"\nfile = "t.json"\n'
+                 'positions_m = [[2.0, 2.0]]\n')
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.load(p)
+    assert ei.value.field == "tasks.file" and "not both" in str(ei.value)
+
+
+_toml_scalars = st.one_of(st.booleans(), st.integers(-2**63, 2**63 - 1),
+                          st.floats(allow_nan=False), st.text(max_size=20))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(["scenario", "robots", "weird key", "ü"]),
+                       st.dictionaries(st.text(min_size=1, max_size=8),
+                                       st.one_of(_toml_scalars, st.lists(st.lists(_toml_scalars, max_size=3),
+                                                                         max_size=3)), max_size=4), max_size=3),
+       st.lists(st.dictionaries(st.text(min_size=1, max_size=5), _toml_scalars, max_size=3), max_size=2),
+       st.text(max_size=30))
+def test_the_toml_a_run_records_reads_back_as_its_data(sections, faults, comment):
+    import tomllib
+
+    data = {**sections, **({"faults": faults} if faults else {})}
+    assert tomllib.loads(scenario_mod.toml_text(data, comment)) == data
