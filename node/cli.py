@@ -191,6 +191,8 @@ def run(
     console.print(f"[bold]{sc.name}[/]: {sc.n} robots, {what}, "
                   f"seed {sc.seed}, transport {transport}, hop diameter "
                   f"{diameter if diameter is not None else 'inf (disconnected!)'}")
+    for warning in sc.warnings():
+        console.print(f"[yellow]warning[/]: {sc.source}: {warning}")
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), console=console, disable=quiet) as bar:
         task = bar.add_task("starting", total=1.0)

@@ -306,23 +306,54 @@ class Scenario:
         return [[j for j in range(self.n)
                  if j != i and link(m, seed, j, *pos[j], p, i, *pos[i])[1]] for i in range(self.n)]
 
-    def hop_diameter(self) -> int | None:
-        """Longest shortest path in hops over the communication graph; None if disconnected."""
+    def warnings(self) -> list[str]:
+        """Settings that load but that no channel can make work (docs/membership.md): said, not
+        refused."""
+        out = []
+        c = self.chaos
+        if self.protocol != "chaos" or self.n < 2:
+            return out
+        hops = self.hops()
+        if hops is not None:
+            # a robot's flag leaves it with its first frame, no sooner than its distance from the
+            # initiator, and goes a hop a slot: robot u has v's flag after dist(i, v) + dist(v, u)
+            # slots at the soonest
+            i = c.initiator
+            need = max(hops[i][v] + max(hops[v]) for v in range(self.n))
+            if need > c.max_slots:
+                where = " (at the start positions)" if self.radio.mobility == "follow" else ""
+                out.append(f"chaos.max_slots = {c.max_slots}: a round that robot {i} initiates takes at least "
+                           f"{need} slots to carry every robot's flag to every robot over this fleet{where}, so "
+                           "some robots fail every such round")
+        if c.timeout_min_slots == c.timeout_max_slots:
+            out.append(f"chaos.timeout_min_slots = timeout_max_slots = {c.timeout_min_slots}: robots that "
+                       "retransmit on the same fixed timeout can collide round after round (Chaos draws it "
+                       "at random to break that symmetry)")
+        return out
+
+    def hops(self) -> list[list[int]] | None:
+        """Hops between every two robots over the communication graph; None if disconnected."""
         adj = self.comm_neighbours()
-        worst = 0
+        out = []
         for s in range(self.n):
-            dist = {s: 0}
+            dist = [-1] * self.n
+            dist[s] = 0
             q = deque([s])
             while q:
                 u = q.popleft()
                 for v in adj[u]:
-                    if v not in dist:
+                    if dist[v] < 0:
                         dist[v] = dist[u] + 1
                         q.append(v)
-            if len(dist) < self.n:
+            if min(dist) < 0:
                 return None
-            worst = max(worst, max(dist.values()))
-        return worst
+            out.append(dist)
+        return out
+
+    def hop_diameter(self) -> int | None:
+        """Longest shortest path in hops over the communication graph; None if disconnected."""
+        hops = self.hops()
+        return None if hops is None else max(max(row) for row in hops)
 
 
 def robot_positions(r: Robots, seed: int) -> list[tuple[float, float]]:

@@ -473,3 +473,24 @@ def test_the_toml_a_run_records_reads_back_as_its_data(sections, faults, comment
 
     data = {**sections, **({"faults": faults} if faults else {})}
     assert tomllib.loads(scenario_mod.toml_text(data, comment)) == data
+
+
+def test_settings_no_channel_can_make_work_are_warned_of():
+    line = '[robots]\ncount = 12\nlayout = "line"\nspacing_m = 20.0\n[chaos]\nmax_slots = {slots}\n'
+    # robot 0 at one end: robot 11's flag reaches robot 0 only after 11 hops out and 11 back
+    # (measured: at 20 slots 10 of 12 robots complete a round, at 22 all do)
+    for slots, warned in ((20, True), (21, True), (22, False)):
+        w = scenario_mod.parse(line.format(slots=slots)).warnings()
+        assert (len(w) == 1 and "at least 22 slots" in w[0]) if warned else w == [], (slots, w)
+    w = scenario_mod.parse(line.format(slots=127) + "timeout_min_slots = 4\ntimeout_max_slots = 4\n").warnings()
+    assert len(w) == 1 and "fixed timeout" in w[0]
+    for path in ALL:  # the shipped scenarios warn of nothing
+        assert scenario_mod.load(path).warnings() == [], path
+
+
+def test_mrta_run_prints_the_warnings(tmp_path):
+    p = tmp_path / "short.toml"
+    p.write_text('[robots]\ncount = 12\nlayout = "line"\nspacing_m = 20.0\n[chaos]\nmax_slots = 20\nrounds = 1\n')
+    res = CliRunner().invoke(app, ["run", str(p), "--transport", "inproc", "--out", str(tmp_path / "out"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "warning" in res.output and "chaos.max_slots = 20" in " ".join(res.output.split())
