@@ -136,8 +136,9 @@ def build(scenario: Scenario, results: dict[int, dict], *, transport: str, wall_
             row["agree"] = bool(completed) and len(set().union(*held.values())) == 1
             row["split_views"] = sorted((w for w, vals in held.items() if len(vals) > 1), key=str)
             allocated = {}
-            for v in per.values():
-                allocated.update(v.get("allocation") or {})
+            for v in per.values():  # (what robots took: not a round a robot did not complete)
+                if v.get("applied", True) is not False:
+                    allocated.update(v.get("allocation") or {})
             row["tasks_allocated"] = len(allocated)
         else:
             # a complete robot holds the maximum over the members of its view

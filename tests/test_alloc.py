@@ -694,3 +694,22 @@ def test_watch_rounds_change_none_of_the_metrics(strategy, pattern):
     assert w["watch_rounds"] > 0 and q["watch_rounds"] == 0
     keys = ("convergence_s", "makespan_s", "radio_on_s", "energy_mj", "conflicts", "tasks_completed", "queues")
     assert {k: w[k] for k in keys} == {k: q[k] for k in keys}
+
+
+def test_rounds_nobody_completed_allocate_nothing_in_the_summary():
+    # a line cut in two by a death, with the original Chaos membership (every round waits for
+    # every robot): no round completes after it, yet each robot's incomplete round says what it
+    # would have allocated; the summary counted those (convergence ran to the run's end)
+    from node.scenario import parse
+
+    sc = parse('[robots]\ncount = 6\nlayout = "line"\nspacing_m = 20.0\n[tasks]\ncount = 10\npattern = "continuous"\n'
+               'area_m = [200.0, 200.0]\n[allocation]\nstrategy = "dbta"\nmax_rounds = 60\n[membership]\n'
+               'enabled = false\n[[faults]]\nkind = "kill"\nrobot = 3\nat_round = 2\n')
+    results = inproc.run(sc)
+    s = summarise(sc, results)
+    rounds = {x["round"]: x for x in s["per_round"]}
+    assert all(rounds[r]["nodes_complete"] == 0 for r in range(2, 60))
+    assert any(x.get("allocation") for r in results for x in r.result()["rounds"] if x["round"] >= 2)  # (tentative)
+    assert all(rounds[r]["tasks_allocated"] == 0 for r in range(2, 60))
+    assert s["rounds_with_allocation"] == sum(1 for r in range(2) if rounds[r]["tasks_allocated"])
+    assert s["convergence_s"] < 2 * sc.chaos.period_ms / 1000
