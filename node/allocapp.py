@@ -634,9 +634,23 @@ class DbtaApp(_Allocating):
             # after a restart or a heal), and a robot that slept through them would be dropped
             # from their view, then let in at the next watch round, and so on
             self.stopped, self.quiet_rounds, self.idle_rounds = False, 0, 0
-        else:
-            self.stopped = self.stopped or self.quiet_rounds >= self.QUIET_ROUNDS or \
-                self.idle_rounds >= self.IDLE_ROUNDS
+        elif not self.stopped:
+            # (not while completing rounds that will re-pool a lost robot's tasks, without watch
+            # rounds: nobody would come back to them)
+            wait = complete and self._repool_pending()
+            self.stopped = not wait and (self.quiet_rounds >= self.QUIET_ROUNDS or self.idle_rounds >= self.IDLE_ROUNDS)
+
+    def _repool_pending(self) -> bool:
+        """Without watch rounds: a robot that was busy when last heard has left my view, and my
+        complete rounds have not yet re-pooled its tasks (see on_view). Stopping then, the fleet
+        never ran the rounds that would: a tester's 4-robot fleet, robot 0 killed while tasks
+        still arrived, lost its 4 tasks (the survivors completed 2 rounds without it, then had
+        nothing left to bid on and stopped for good). A robot that had nothing to bid when last
+        heard may simply have stopped: only watch rounds can tell."""
+        if self.watch_enabled() or not self.scenario.membership.enabled:
+            return False
+        return any(self.out_complete.get(j, 0) and j not in self.gone and not self.quiet_when_heard.get(j)
+                   for j in range(self.scenario.n) if j != self.node)
 
     def join(self, a: Table, b: Table) -> Table:
         return alloc.merge(a, b, self.capacity)

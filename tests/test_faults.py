@@ -866,3 +866,18 @@ def test_a_restarted_robot_leaves_alone_the_tasks_others_are_doing(strategy, cas
     s = restarted(strategy, *case)
     assert s["duplicated_tasks"] == s["tasks_lost"] == s["unallocated"] == s["rounds_disagreeing"] == 0, s
     assert s["tasks_completed"] == case[1]
+
+
+@pytest.mark.parametrize("strategy, seed", [("dbta", 1), ("dbta", 3), ("rdbta", 1), ("ibta", 1)])
+def test_without_watch_rounds_a_robot_killed_while_busy_has_its_tasks_repooled(strategy, seed):
+    # robot 0 dies holding tasks while tasks still arrive; the survivors completed 2 rounds
+    # without it, had nothing left to bid on, and stopped for good before the 3rd that would
+    # re-pool its tasks (DBTA and RDBTA lost 4-5 of 20; IBTA already re-pooled in time)
+    sc = parse('[scenario]\nname = "w0"\n[robots]\ncount = 4\nlayout = "grid"\nspacing_m = 15\n[tasks]\ncount = 20\n'
+               'pattern = "spiking"\narea_m = [500, 500]\n[allocation]\nstrategy = "dbta"\nlayout = "20x13"\n'
+               'max_rounds = 100\n[membership]\nwatch_every_rounds = 0\n'
+               '[[faults]]\nkind = "kill"\nrobot = 0\nat_round = 7\n', "w0.toml").with_overrides(strategy=strategy,
+                                                                                              seed=seed)
+    s = summarise(sc, inproc.run(sc))
+    assert s["tasks_lost"] == 0 and s["tasks_completed"] == 20 and s["duplicated_tasks"] == 0, s["lost"]
+    assert s["tasks_reallocated"] >= 1
