@@ -272,7 +272,8 @@ def _baseline(scenario: Scenario, summary: dict) -> dict:
     keys = ("makespan_s", "convergence_s", "radio_on_s", "tasks_completed", "rounds")
     base = {k: ref.get(k) for k in keys}
     out = {"baseline": base}
-    if summary.get("makespan_s") is not None and base["makespan_s"] is not None:
+    # (a run that completed no task has a makespan of 0: no price to compare)
+    if summary.get("makespan_s") is not None and base["makespan_s"] is not None and summary.get("tasks_completed"):
         out["makespan_penalty_s"] = round(summary["makespan_s"] - base["makespan_s"], 6)
     return out
 
@@ -548,7 +549,8 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
     s = summary_mod.build(scenario, results, transport="zenoh", wall_s=wall, run_id=run_id, dead=dead,
                           extra={"exit_codes": {str(k): c for k, c in codes.items()},
                                  "bus_rejects": rejects.counts,
-                                 "restarted": {str(k): {"killed_exit_code": c} for k, c in sorted(restarted.items())},
+                                 **({"restarted": {str(k): {"killed_exit_code": c} for k, c in sorted(restarted.items())}}
+                                    if restarted else {}),  # (--restart: over Zenoh only)
                                  "killed_at_round": {str(k): r for k, r in sorted(killed_at.items())},
                                  "recorder_exit_code": recorder.returncode if recorder else None})
     s["timing"] = _timing(round_walls, t0, s)

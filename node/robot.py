@@ -391,9 +391,13 @@ def _lives_summary(lives: Lives, slot_us: int) -> dict:
         out["queue"] += done
         out["repairs"] += s.get("repairs", [])
         out["repooled"] += s.get("repooled", [])
+        unfinished = [q[0] for q in s["queue"] if killed and q[2] > end_us]
+        if killed:  # and what it held but had not yet put in its route (RDBTA: wins not yet refined)
+            routed = {q[0] for q in s["queue"]}
+            unfinished += sorted(int(t) for t, w in s.get("view", {}).items()
+                                 if w == getattr(app, "node", None) and int(t) not in routed)
         out["lives"].append({"from_tick": start, "to_tick": end, "killed": killed,
-                             "queue": [q[0] for q in done],
-                             "unfinished": [q[0] for q in s["queue"] if killed and q[2] > end_us]})
+                             "queue": [q[0] for q in done], "unfinished": unfinished})
         for key, value in s.items():
             if key not in ("queue", "repairs", "repooled"):
                 out[key] = value  # the last life's view

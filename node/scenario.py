@@ -253,6 +253,10 @@ class Scenario:
         if strategy is not None:
             if strategy not in STRATEGIES:
                 raise ScenarioError("--strategy", "allocation.strategy", f"one of {', '.join(STRATEGIES)}", strategy)
+            if strategy == "none" and s.chaos.app == "alloc":
+                raise ScenarioError(f"--strategy none (with {s.source})", "allocation.strategy",
+                                    f"a strategy: this scenario allocates tasks ({s.allocation.strategy}); plain "
+                                    "Chaos rounds take a scenario without one (scenarios/demo.toml)", has_got=False)
             s = replace(s, allocation=replace(s.allocation, strategy=strategy))
         if tasks is not None:
             s = replace(s, tasks=replace(s.tasks, count=_option("--tasks", "tasks", "count", tasks)))
@@ -282,9 +286,18 @@ class Scenario:
                      "allocation.strategy": ("--strategy", strategy), "allocation.layout": ("--robots", robots),
                      "scenario.protocol": ("--protocol", protocol), "radio.mobility": ("--mobility", mobility)}
             opt, value = given.get(e.field, (None, None))
-            if value is None or e.source != s.source:
+            if e.source != s.source:
                 raise
-            raise ScenarioError(f"{opt} {value} (with {s.source})", e.field, e.expected, e.got,
+            if value is not None:
+                label = f"{opt} {value}"
+            else:  # (a field the options change together, such as the slot that fits the frames)
+                label = " ".join(f"{o} {v}" for o, v in (("--robots", robots), ("--tasks", tasks),
+                                                          ("--strategy", strategy), ("--pattern", pattern),
+                                                          ("--protocol", protocol), ("--mobility", mobility),
+                                                          ("--ranges", range_m)) if v is not None)
+                if not label:
+                    raise
+            raise ScenarioError(f"{label} (with {s.source})", e.field, e.expected, e.got,
                                 has_got=e.has_got) from None
         return s
 
@@ -325,6 +338,18 @@ class Scenario:
                 out.append(f"chaos.max_slots = {c.max_slots}: a round that robot {i} initiates takes at least "
                            f"{need} slots to carry every robot's flag to every robot over this fleet{where}, so "
                            "some robots fail every such round")
+        if self.chaos.app == "alloc":
+            # a task must arrive by the start of the last round (an explicit list with later arrivals is
+            # refused; a generated one is said); AATA's epoch takes a round more at the least
+            # (measured: a task arriving after the start of the last round but one was lost)
+            aata = self.allocation.kind == "aata"
+            last = max(0, c.rounds - (2 if aata else 1))
+            last_us = c.round_start_tick(last) * c.slot_us
+            tasks = self.task_list()
+            late = [t for t in tasks if t.arrival_us > last_us]
+            if late:
+                out.append(f"{len(late)} of {len(tasks)} tasks arrive after round {last} starts ({last_us / 1e6:g} s, "
+                           f"allocation.max_rounds {c.rounds}): {'AATA' if aata else 'the robots'} cannot allocate them")
         if c.timeout_min_slots == c.timeout_max_slots:
             out.append(f"chaos.timeout_min_slots = timeout_max_slots = {c.timeout_min_slots}: robots that "
                        "retransmit on the same fixed timeout can collide round after round (Chaos draws it "
@@ -589,6 +614,10 @@ def _check_cross(s: Scenario) -> None:
         raise ScenarioError(src, "tasks.positions_m" if s.tasks.positions_m else "tasks.file",
                             "no positions or file unless pattern = 'explicit'", has_got=False)
     nf = s.netflood
+    if s.protocol == "netflood" and nf.spread_ms >= c.period_ms:
+        # (own packets go out at a random time in the first spread_ms of a period: most never did)
+        raise ScenarioError(src, "netflood.spread_ms", f"less than chaos.period_ms ({c.period_ms} ms): a robot's "
+                            "own packet goes out in the first spread_ms of each period", nf.spread_ms)
     if any(k >= r.count for k in nf.originators):
         raise ScenarioError(src, "netflood.originators", f"robot ids below robots.count ({r.count})",
                             list(nf.originators))

@@ -881,3 +881,18 @@ def test_without_watch_rounds_a_robot_killed_while_busy_has_its_tasks_repooled(s
     s = summarise(sc, inproc.run(sc))
     assert s["tasks_lost"] == 0 and s["tasks_completed"] == 20 and s["duplicated_tasks"] == 0, s["lost"]
     assert s["tasks_reallocated"] >= 1
+
+
+def test_a_killed_rdbta_robot_lists_the_wins_it_had_not_yet_set_out_for_as_unfinished():
+    # RDBTA sets out only once routes are refined: robot 0 died holding 4 wins outside its route,
+    # and its life said it held nothing (the summary then blamed "not in its queue")
+    sc = parse('[scenario]\nname = "mk"\nseed = 70\n[robots]\ncount = 4\nlayout = "grid"\nspacing_m = 15\n'
+               '[radio]\nmodel = "logdistance"\nrange_m = 25\ninterference_range_m = 35\nloss_prob = 0.3\n'
+               '[tasks]\ncount = 20\npattern = "spiking"\narea_m = [500, 500]\n[allocation]\nstrategy = "rdbta"\n'
+               'max_rounds = 40\nlayout = "20x13"\n[membership]\nwatch_every_rounds = 0\nsuspect_rounds = 1\n'
+               '[[faults]]\nkind = "kill"\nrobot = 0\nat_round = 7\n', "mk.toml")
+    results = {r.id: r.result() for r in inproc.run(sc)}
+    (life,) = results[0]["lives"]
+    repooled = {d["task"] for k in (1, 2, 3) for d in results[k]["repooled"] if d["from"] == 0}
+    assert life["killed"] and not life["queue"] and len(repooled) == 4
+    assert set(life["unfinished"]) == repooled

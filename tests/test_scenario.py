@@ -494,3 +494,40 @@ def test_mrta_run_prints_the_warnings(tmp_path):
     res = CliRunner().invoke(app, ["run", str(p), "--transport", "inproc", "--out", str(tmp_path / "out"), "--quiet"])
     assert res.exit_code == 0, res.output
     assert "warning" in res.output and "chaos.max_slots = 20" in " ".join(res.output.split())
+
+
+def test_an_error_the_options_cause_together_is_said_of_them():
+    # the slot that fits the frames follows robots and strategy: it was blamed on the file
+    sc = scenario_mod.load(SCENARIOS / "demo.toml")
+    with pytest.raises(ScenarioError) as ei:
+        sc.with_overrides(robots=1, strategy="aata", tasks=3)
+    assert str(ei.value).startswith(f"--robots 1 --tasks 3 --strategy aata (with {sc.source}): chaos.slot_us"), \
+        str(ei.value)
+    # --strategy none on a scenario that allocates named a field the file does not hold
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.load(SCENARIOS / "paper-static.toml").with_overrides(strategy="none")
+    assert str(ei.value).startswith("--strategy none (with ") and "allocates tasks" in str(ei.value), str(ei.value)
+
+
+def test_tasks_generated_to_arrive_after_the_allocation_ends_are_warned_of():
+    base = '[robots]\ncount = 6\nlayout = "line"\nspacing_m = 20.0\n[tasks]\n{tasks}\n[allocation]\n{alloc}\n'
+    w = scenario_mod.parse(base.format(tasks='count = 10\npattern = "continuous"',
+                                       alloc='strategy = "dbta"\nmax_rounds = 1')).warnings()
+    assert len(w) == 1 and w[0].startswith("6 of 10 tasks arrive after round 0 starts"), w
+    assert scenario_mod.parse(base.format(tasks='count = 10\npattern = "continuous"',
+                                          alloc='strategy = "dbta"\nmax_rounds = 4')).warnings() == []
+    # AATA needs a round more (measured: arriving at 36 s of 20 rounds it allocated, at 36.5 s not)
+    for at, warned in ((36.0, False), (36.5, True)):
+        w = scenario_mod.parse(base.format(tasks=f'pattern = "explicit"\npositions_m = [[10, 10], [50, 50]]\n'
+                                                 f'arrivals_s = [0.0, {at}]',
+                                           alloc='strategy = "aata"\nmax_rounds = 20')).warnings()
+        assert bool(w) == warned and (not w or "AATA cannot allocate" in w[0]), (at, w)
+
+
+def test_a_netflood_send_window_longer_than_the_period_is_refused():
+    # a robot's own packet goes out at a random time in the first spread_ms of a period: with
+    # spread_ms over the period most never did (a run sent 0 frames)
+    with pytest.raises(ScenarioError) as ei:
+        scenario_mod.parse('[scenario]\nprotocol = "netflood"\n[robots]\ncount = 4\n[tasks]\ncount = 4\n'
+                           '[allocation]\nstrategy = "dbta"\n[netflood]\nspread_ms = 3600000\n')
+    assert ei.value.field == "netflood.spread_ms" and "less than chaos.period_ms" in str(ei.value)
