@@ -543,7 +543,7 @@ def sweep(
     from node.scenario import PATTERNS, PROTOCOLS, STRATEGIES
 
     def choices(text: str, allowed, opt: str, what: str) -> list[str]:
-        out = [x for x in text.split(",") if x]
+        out = list(dict.fromkeys(x for x in text.split(",") if x))  # (each once)
         for x in out:
             if x not in allowed:
                 _fail(f"{opt}: unknown {what} {x!r} (expected: {', '.join(allowed)})")
@@ -562,19 +562,23 @@ def sweep(
     if "follow" in mobs and "netflood" in protos:
         _fail("--mobility follow: moving radios are built for Chaos runs; leave netflood out")
     try:
-        rngs = [float(x) for x in ranges.split(",") if x.strip()] or [None]
+        rngs = list(dict.fromkeys(float(x) for x in ranges.split(",") if x.strip())) or [None]
     except ValueError:
         _fail(f"--ranges: expected metres, comma-separated (e.g. 25,100,300), got {ranges!r}")
     try:  # what each cell will do, checked before any runs (a worker's error would stop the pool)
         for p in pats:
+            base = load(sweep_mod.scenario_path(p))
             for r in rngs:
                 if r is not None:
-                    load(sweep_mod.scenario_path(p)).with_overrides(range_m=r)
+                    base.with_overrides(range_m=r)
     except ScenarioError as e:
         _fail(f"--ranges: expected distances > 0 m ({e.field}: {e.expected}), got {ranges!r}")
-    cells = [c for p in protos for c in sweep_mod.grid(strat, pats, _int_range(tasks, "--tasks"),
-                                                       _int_range(seeds, "--seeds"), robots, protocol=p,
-                                                       mobility=mobs, ranges=rngs)]
+    try:  # (each value once; a grid too big for a sweep is refused before it is made)
+        counts, seed_list = sweep_mod.values(tasks, "--tasks"), sweep_mod.values(seeds, "--seeds")
+        cells = [c for p in protos for c in sweep_mod.grid(strat, pats, counts, seed_list, robots, protocol=p,
+                                                           mobility=mobs, ranges=rngs)]
+    except sweep_mod.SweepError as e:
+        _fail(str(e))
     console = Console()
     with Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TimeRemainingColumn(), console=console) as bar:

@@ -283,3 +283,203 @@ def test_robot_processes_get_every_override_or_the_run_is_refused():
     assert got == sc and namespace("node", {"range_m": 60.0}).range_m == 60.0
     with pytest.raises(ValueError, match="differs from this file in more than the overrides"):
         _child_args(path, replace(sc, chaos=replace(sc.chaos, rounds=3)))
+
+
+# --- options and tables are untrusted input -------------------------------------------------
+
+TINY = ["--strategies", "dbta", "--patterns", "static", "--robots", "4", "--jobs", "1"]
+HEADER = ",".join(sweep.COLUMNS)
+ROW_1 = "chaos,dbta,static,4,4,1,fixed,,1217.403756,1217.178756,2.106,2.277,127.7,4,2,0,0,4,4,0,0.085"
+ROW_2 = "chaos,dbta,static,4,4,2,fixed,,1110.371734,1110.232234,2.1645,2.376,133.286,4,2,0,0,4,4,0,0.046"
+OLD = [c for c in sweep.COLUMNS if c not in ("route_makespan_s", "rounds_partitioned")]  # (a table from before them)
+
+
+def _old(row: str) -> str:
+    values = dict(zip(sweep.COLUMNS, row.split(",")))
+    return ",".join(values[c] for c in OLD)
+
+
+def _sweep_cli(out, *args):
+    return CliRunner().invoke(app, ["sweep", "-o", str(out), *TINY, *args])
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--tasks", "4", "--seeds", "1..100000000000"], "--seeds: '1..100000000000' is 100,000,000,000 values, and a "
+                                                     "sweep takes at most 10,000 per axis"),
+    (["--tasks", "1..10000000000000000000000000000", "--seeds", "1"], "--tasks: '1..1000"),
+    (["--tasks", "4", "--seeds", "1..9:0"], "--seeds: expected a STEP of at least 1"),
+    (["--tasks", "4..1", "--seeds", "1"], "--tasks: expected at least one value"),
+    (["--tasks", "4", "--seeds", ""], "--seeds: expected at least one value"),
+], ids=["seeds", "tasks", "step", "lo>hi", "none"])
+def test_an_axis_too_long_or_empty_is_one_line_before_anything_is_made(tmp_path, args, says):
+    res = _sweep_cli(tmp_path / "x.csv", *args)
+    assert res.exit_code == 2 and says in " ".join(res.output.split()), res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_a_grid_is_counted_before_it_is_made():
+    with pytest.raises(sweep.SweepError, match=r"the grid is 1,000,000 cells \(--strategies 1 x --patterns 1 x "
+                                               r"--tasks 1,000 x --seeds 1,000 x --mobility 1 x --ranges 1\), and a "
+                                               r"sweep takes at most 100,000"):
+        sweep.grid(["dbta"], ["static"], range(1000), range(1000), 4)
+    assert sweep.values("1..100:10", "--tasks") == list(range(1, 101, 10))
+    assert sweep.values("3,1,3", "--seeds") == [3, 1]
+    assert len(sweep.values(f"1..{sweep.MAX_VALUES}", "--seeds")) == sweep.MAX_VALUES
+
+
+def test_a_value_given_twice_is_one_cell_run_once(tmp_path):
+    out = tmp_path / "t.csv"
+    res = _sweep_cli(out, "--tasks", "4,4", "--seeds", "1,1", "--strategies", "dbta,dbta")
+    assert res.exit_code == 0, res.output
+    assert "1 cells run, 0 already in" in " ".join(res.output.split())
+    assert len(out.read_text().splitlines()) == 2  # the header and one row
+    cell = sweep.Cell("chaos", "dbta", "static", 4, 4, 1)
+    assert sweep.sweep([cell, cell], out, jobs=1) == (0, 1)
+    with pytest.raises(sweep.SweepError, match="the grid is empty"):
+        sweep.sweep([], out, jobs=1)
+
+
+def test_workers_are_at_most_one_per_cell(tmp_path, monkeypatch):
+    started = []
+
+    def in_process(todo, run, jobs):  # (the pool, without processes: how many it was asked for)
+        started.append(jobs)
+        yield from map(run, todo)
+
+    monkeypatch.setattr(sweep, "_local", in_process)
+    notes: list[str] = []
+    assert sweep.sweep([sweep.Cell("chaos", "dbta", "static", 4, 4, 1)], tmp_path / "t.csv", jobs=100_000,
+                       notes=notes) == (1, 0)
+    assert started == [1]
+    assert any("--jobs 100000: 1 worker process (at most" in n for n in notes), notes
+    assert sweep._workers(100_000, 10**6, None) == sweep.JOBS_PER_CORE * (os.cpu_count() or 1)
+
+
+def test_an_out_path_under_a_file_is_one_line(tmp_path):
+    (tmp_path / "mine.csv").write_text("keep me\n")
+    res = _sweep_cli(tmp_path / "mine.csv" / "x.csv", "--tasks", "4", "--seeds", "1")
+    assert res.exit_code == 2, res.output
+    assert f"-o {tmp_path}/mine.csv/x.csv: {tmp_path}/mine.csv is a file, not a folder" in " ".join(res.output.split())
+    assert (tmp_path / "mine.csv").read_text() == "keep me\n"
+
+
+@pytest.mark.parametrize("content", ["\nname,value,notes\nalpha,1,keep me\n", "\n", f"\n{HEADER}\n{ROW_1}\n"],
+                         ids=["other table", "a newline", "sweep table"])
+def test_a_file_whose_first_line_is_blank_is_not_a_sweep_table(tmp_path, content):
+    path = tmp_path / "mine.csv"
+    path.write_text(content)
+    res = _sweep_cli(path, "--tasks", "4", "--seeds", "1")
+    assert res.exit_code == 2 and "expected a sweep's CSV table, and its first line is blank" in res.output, res.output
+    assert path.read_text() == content
+    with pytest.raises(ValueError, match="first line is blank"):
+        sweep.read(path)
+
+
+@pytest.mark.parametrize("end", ["", "\r"], ids=["no line end", "CR"])
+def test_a_complete_last_row_without_its_newline_is_kept(tmp_path, end):
+    path = tmp_path / "t.csv"
+    path.write_bytes(f"{HEADER}\r\n{ROW_1}\r\n{ROW_2}{end}".encode())
+    notes: list[str] = []
+    assert sweep.sweep(sweep.grid(["dbta"], ["static"], [4], [1, 2], 4), path, jobs=1, notes=notes) == (0, 2)
+    assert path.read_bytes() == f"{HEADER}\r\n{ROW_1}\r\n{ROW_2}\r\n".encode() and not notes
+    # a row cut short (after a separator) is still cut off, and its cell runs again
+    half = ROW_2[:ROW_2.rindex(",") + 1]
+    path.write_bytes(f"{HEADER}\r\n{ROW_1}\r\n{half}".encode())
+    assert sweep.sweep(sweep.grid(["dbta"], ["static"], [4], [1, 2], 4), path, jobs=1, notes=notes) == (1, 1)
+    assert any("cut off a half-written last line" in n for n in notes), notes
+    assert half not in path.read_text().splitlines() and len(sweep.read(path)) == 2
+
+
+def test_an_old_table_rewritten_keeps_a_row_cut_short_cut_short(tmp_path):
+    path = tmp_path / "old.csv"
+    cut = ",".join(_old(ROW_2).split(",")[:OLD.index("unallocated") + 1])  # (no tasks_allocated on)
+    path.write_text(f"{','.join(OLD)}\n{_old(ROW_1)}\n{cut}\n")
+    notes: list[str] = []
+    assert sweep.sweep(sweep.grid(["dbta"], ["static"], [4], [1, 2], 4), path, jobs=1, notes=notes) == (1, 1)
+    lines = path.read_text().splitlines()
+    assert lines[0] == HEADER and len(lines) == 4
+    rows = list(csv.DictReader(lines))
+    assert rows[0]["makespan_s"] == "1217.403756" and rows[0]["route_makespan_s"] == ""  # its values, the new empty
+    assert rows[1]["unallocated"] == "0" and rows[1]["tasks_allocated"] is None  # still cut short
+    assert any("line 3: no tasks_allocated (a row cut short)" in n for n in notes), notes
+    read_notes: list[str] = []
+    second = [r for r in sweep.read(path, read_notes) if r["seed"] == 2]
+    assert len(second) == 1 and second[0]["tasks_allocated"] == 4 and second[0]["wall_s"] is not None  # the rerun
+    assert any("line 3" in n for n in read_notes) and not any("read before" in n for n in read_notes), read_notes
+
+
+def test_fields_beyond_the_header_are_kept_on_resume(tmp_path):
+    # a table in another order is appended to in its own order, and not rewritten
+    swapped = list(sweep.COLUMNS)
+    i, j = swapped.index("robots"), swapped.index("seed")
+    swapped[i], swapped[j] = swapped[j], swapped[i]
+    path = tmp_path / "mine.csv"
+    mine = f"{','.join(swapped)}\nchaos,dbta,static,4,1,4,fixed,,{ROW_1.split(',fixed,,')[1]},my note\n"
+    path.write_text(mine)
+    notes: list[str] = []
+    assert sweep.sweep([sweep.Cell("chaos", "dbta", "static", 4, 4, 1)], path, jobs=1, notes=notes) == (1, 0)
+    assert path.read_text().startswith(mine)
+    assert any("line 2: more fields than the header" in n for n in notes), notes
+    (row,) = sweep.read(path)
+    assert (row["robots"], row["seed"], row["makespan_s"]) == (4, 1, 1217.403756)
+    # a table from before the newer columns is rewritten with them, the fields beyond the header kept beyond it
+    path.write_text(f"{','.join(OLD)}\n{_old(ROW_1)},my note\n{_old(ROW_2)}\n")
+    resume = sweep._resume(path)
+    resume.write()
+    lines = path.read_text().splitlines()
+    assert lines[0] == HEADER and lines[1].endswith(",0.085,my note") and len(lines[1].split(",")) == 22
+    assert len(resume.done) == 1 and any("line 2: more fields than the header" in n for n in resume.notes)
+    # a row cut short that cannot be carried into the new columns: the rewrite is refused, nothing changed
+    order = [c for c in OLD if c != "wall_s"]
+    order.insert(order.index("radio_on_s"), "wall_s")
+    values = dict(zip(sweep.COLUMNS, ROW_1.split(",")))
+    full = [values[c] for c in order]
+    text = f"{','.join(order)}\n{','.join(full)}\n{','.join(full[:order.index('wall_s') + 1])}\n"
+    path.write_text(text)
+    with pytest.raises(sweep.SweepError, match=r"line 3: no radio_on_s .*\(nothing in the file was changed\)"):
+        sweep.sweep([sweep.Cell("chaos", "dbta", "static", 4, 4, 2)], path, jobs=1)
+    assert path.read_text() == text
+
+
+@pytest.mark.parametrize("row, says", [
+    (ROW_1.replace("1217.403756", "1e308"), "line 2: makespan_s '1e308' is out of range (expected 0 to 1e+15)"),
+    (ROW_1.replace(",4,4,1,", ",-4,4,1,"), "line 2: tasks '-4' is out of range"),
+    (ROW_1.replace("dbta", "weird"), "line 2: strategy 'weird' is not one a sweep runs"),
+    (ROW_1.replace("static", "nopattern"), "line 2: pattern 'nopattern' is not one a sweep runs"),
+    (ROW_1.replace("fixed,", "follow,-3"), "line 2: range_m '-3' is out of range"),
+    (ROW_1.replace("fixed", "wobbly"), "line 2: mobility 'wobbly' is not one a sweep runs"),
+], ids=["1e308", "negative tasks", "strategy", "pattern", "negative range", "mobility"])
+def test_figures_name_the_line_and_field_of_a_row_they_cannot_use(tmp_path, row, says):
+    path = tmp_path / "t.csv"
+    path.write_text(f"{HEADER}\n{row}\n")
+    res = CliRunner().invoke(app, ["figures", str(path), "-o", str(tmp_path / "fig")])
+    assert res.exit_code == 2 and "no finished rows (1 row not as a sweep writes them" in res.output, res.output
+    assert says in " ".join(res.output.split()), res.output
+    assert not (tmp_path / "fig").exists()
+
+
+def test_figures_count_the_rows_they_leave_out_and_warn_nothing(tmp_path):
+    import warnings
+
+    from analysis import figures
+
+    path = tmp_path / "t.csv"
+    netflood = ROW_1.replace("chaos", "netflood")
+    follow = ROW_1.replace("fixed,", "follow,")  # (radios that follow at the scenario's range: in no figure)
+    bids = ROW_1.replace("dbta", "dbta3").replace(",4,4,1,", ",140,10,1,").replace("2.106", "")
+    path.write_text("\n".join([HEADER, netflood, follow, bids]) + "\n")
+    notes: list[str] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # (matplotlib's UserWarnings, among others)
+        written = figures.make(path, tmp_path / "fig", notes)
+    assert sorted(p.name for p in written) == ["bids.png", "bids.svg", "syn_vs_asyn.png", "syn_vs_asyn.svg"]
+    assert not any("warning" in n for n in notes), notes
+    assert any("in all, 1 of 3 finished rows are in no figure (chaos/dbta/static, 4 tasks, 4 robots, follow radios: 1)"
+               in n for n in notes), notes
+    assert any("bids: no dbta3 row with a convergence_s at 140 tasks: its bar is left empty" in n for n in notes), notes
+    # nothing at all to draw: an error saying why, no folder
+    path.write_text(f"{HEADER}\n{follow}\n")
+    with pytest.raises(ValueError, match="no figure to draw from its 1 finished rows .*in no figure"):
+        figures.make(path, tmp_path / "none")
+    assert not (tmp_path / "none").exists()
