@@ -31,7 +31,7 @@ from node.radio import Rx
 from node.wire import ACTION_NAMES, MAX_LOG_TIME_NS
 
 from . import summary as summary_mod
-from .log import Log, check_output
+from .log import Log, check_output, part_file
 from .reexec import decode_all
 from .replay import scenario_of
 
@@ -81,9 +81,14 @@ def robot_colour(k: int, n: int) -> tuple[float, float, float]:
 DEAD_GREY = (0.55, 0.55, 0.55)
 
 
+MAX_TIMESTAMP_NS = (1 << 32) * 1_000_000_000 - 1  # the latest a foxglove.Timestamp holds (its seconds are 32 bits)
+
+
 def timestamp(ns: int):
+    """A time in ns as Foxglove's, clamped to what one holds (a log time past 2106: an altered log)."""
     from foxglove.messages import Timestamp
 
+    ns = min(max(ns, 0), MAX_TIMESTAMP_NS)
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
@@ -144,19 +149,23 @@ def export(src: str | Path, dst: str | Path) -> dict[str, int]:
     check_output(dst, src, "output path")
     log = Log.read(src)
     sc = scenario_of(log)  # (before anything is written: a log that is not a run's leaves dst as it was)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    part = dst.with_name(f".{dst.name}.{os.getpid()}.part")  # written in full, then renamed over dst
+    part = part_file(dst)  # written in full, then renamed over dst
     ctx = foxglove.Context()
-    writer = foxglove.open_mcap(str(part), allow_overwrite=True, context=ctx)
+    writer = None
     try:
-        for name, meta in log.metadata.items():
-            writer.write_metadata(name, meta)
-        counts = _build(log, ctx, None, sc)
-        writer.close()
-        os.replace(part, dst)
+        try:
+            writer = foxglove.open_mcap(str(part), allow_overwrite=True, context=ctx)
+            for name, meta in log.metadata.items():
+                writer.write_metadata(name, meta)
+            counts = _build(log, ctx, None, sc)
+            writer.close()
+            os.replace(part, dst)
+        except OSError as e:  # (the SDK's name no file; the part file is ours, dst the user's)
+            raise OSError(e.errno, f"cannot write it ({e.strerror or e})", str(dst)) from None
     except BaseException:
         with contextlib.suppress(Exception):
-            writer.close()
+            if writer is not None:
+                writer.close()
         part.unlink(missing_ok=True)
         raise
     return counts
@@ -237,10 +246,21 @@ def _build(log: Log, ctx, kept: list | None, sc=None) -> dict[str, int]:
     results: dict[int, dict] = {}
     track: dict[int, dict[int, tuple[float, float]]] = {}  # robot -> round -> position
     events = []
+
+    def clamped(ns: int) -> int:
+        """A log time as an MCAP reader takes it (the latest, as the recorder clamps a tick's; a
+        later one is an altered log's): counted."""
+        if ns <= MAX_LOG_TIME_NS:
+            return ns
+        counts["clamped"] = counts.get("clamped", 0) + 1
+        return MAX_LOG_TIME_NS
+
     for m, d in zip(log.messages, decode_all(sc, log.messages)):
         if d is None:
             counts["skipped"] = counts.get("skipped", 0) + 1  # (malformed: the verifier's business)
             continue
+        if m.log_time_ns > MAX_LOG_TIME_NS:
+            m = m._replace(log_time_ns=clamped(m.log_time_ns))
         if m.topic == "air":
             r = d
             track.setdefault(r.node, {}).setdefault(cfg.round_of(r.tick), (r.x_m, r.y_m))
@@ -252,7 +272,7 @@ def _build(log: Log, ctx, kept: list | None, sc=None) -> dict[str, int]:
             node, entries = d
             for t, kind, senders in entries:
                 put("rx", node, {"node": node, "tick": t, "kind": Rx(kind).name.lower(), "senders": list(senders)},
-                    min(t * tick_ns, MAX_LOG_TIME_NS))
+                    clamped(t * tick_ns))
         else:
             put(m.topic, m.node, d, m.log_time_ns)
             if m.topic == "event":

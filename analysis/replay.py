@@ -29,11 +29,11 @@ from typing import Callable
 
 from node import radio
 from node.radio import Rx, Tx
-from node.scenario import Scenario, parse
+from node.scenario import Scenario, ScenarioError, parse
 from node.wire import HORIZON_END, TX, Malformed, run_id_problem
 
 from . import summary as summary_mod
-from .log import Log
+from .log import NOT_MCAP, Log
 from .reexec import Divergence, reexecute
 
 # summary fields that describe the execution rather than the run's outcome
@@ -78,17 +78,39 @@ class Verification:
     foreign: set[int] = field(default_factory=set)  # log indices of air records that do not follow on (flagged)
     decoded: list = field(default_factory=list)  # every message decoded and checked, by index (None: malformed)
     problems: list[str] = field(default_factory=list)  # of the log as a whole: damaged, nothing to verify
+    covered: str = ""  # what of the run a log that ends early holds (and so what was verified)
 
     @property
     def ok(self) -> bool:
         return not self.mismatches and not self.metric_diffs and not self.divergences and not self.problems
 
 
+def divergence_count(divergences: list[Divergence]) -> str:
+    """How many divergences, in how many robots: "0 divergences", "1 divergence (robot 3)",
+    "12 divergences in 4 robots" (a robot may diverge more than once: every forged record is one)."""
+    n = len(divergences)
+    robots = sorted({d.node for d in divergences})
+    text = f"{n} divergence{'' if n == 1 else 's'}"
+    if len(robots) == 1:
+        return f"{text} (robot {robots[0]})"
+    return f"{text} in {len(robots)} robots" if robots else text
+
+
 def scenario_of(log: Log) -> Scenario:
     meta = log.metadata.get("run")
     if meta is None:
-        raise ValueError(f"{log.path}: no 'run' metadata record (not an mrta log?)")
-    sc = parse(meta.get("scenario_toml", ""), meta.get("scenario_source", str(log.path)))
+        if log.damaged == NOT_MCAP:
+            raise ValueError(f"{log.path}: {NOT_MCAP}; expected a run's log")
+        raise ValueError(f"{log.path}: no 'run' metadata record (" + (
+            f"the log is damaged before it: {log.damaged}" if log.damaged else
+            f"the log ends early, before it: {log.truncated}" if log.truncated else "not an mrta log?") + ")")
+    source = meta.get("scenario_source") or str(log.path)
+    try:
+        sc = parse(meta.get("scenario_toml", ""), source, read_files=False)  # (a log never names a file to open)
+    except ScenarioError as e:  # (the log's copy of the scenario, not the file it was made from)
+        why = str(e)
+        why = why[len(source) + 2:] if why.startswith(f"{source}: ") else why
+        raise ValueError(f"{log.path}: the scenario recorded in the log (from {source}): {why}") from None
     where = f"{log.path}: run metadata"
     try:
         ov = json.loads(meta.get("overrides", "{}") or "{}")
@@ -109,12 +131,15 @@ def scenario_of(log: Log) -> Scenario:
             raise ValueError(f"{where}: {key}: expected an integer, got {meta.get(key)!r}") from None
 
     strategy = ov.get("strategy")
-    return sc.with_overrides(protocol=ov.get("protocol"), robots=ov.get("robots", number("robots", sc.n)),
-                             seed=ov.get("seed", number("seed", sc.seed)),
-                             strategy=strategy,
-                             tasks=ov.get("tasks") if strategy not in (None, "none") else None,
-                             pattern=ov.get("pattern") if strategy not in (None, "none") else None,
-                             mobility=ov.get("mobility"))
+    try:
+        return sc.with_overrides(protocol=ov.get("protocol"), robots=ov.get("robots", number("robots", sc.n)),
+                                 seed=ov.get("seed", number("seed", sc.seed)),
+                                 strategy=strategy,
+                                 tasks=ov.get("tasks") if strategy not in (None, "none") else None,
+                                 pattern=ov.get("pattern") if strategy not in (None, "none") else None,
+                                 mobility=ov.get("mobility"))
+    except ScenarioError as e:  # (named after the option the run was given; here the log's record of it)
+        raise ValueError(f"{where}: the run's options as recorded: {e}") from None
 
 
 def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | None = None) -> Verification:
@@ -208,6 +233,15 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
     if not any(d is not None for d in rex.decoded):
         v.problems.append("nothing to verify: no message in the log is one of this run's robots' (air, rx, event "
                           "or result) that decodes")
+    if log.truncated and not log.damaged:
+        ticks = [d.tick for m, d in zip(log.messages, rex.decoded) if m.topic == "air" and d is not None]
+        last = max(ticks, default=None)
+        upto = ("no robot's record" if last is None else
+                f"the robots' records up to tick {last:,}" + (f" (round {round_of(last)})" if synchronous else ""))
+        v.covered = f"{upto}, and the results of {len(results)} of {n} robots"
+        if not results:  # (a prefix of a run is consistent or not; it is not a run whose outcome was checked)
+            v.problems.append("the log ends early and holds no robot's result: " + (
+                f"{upto} were checked, not the run's outcome" if last is not None else "nothing of the run was checked"))
     v.reexecuted = {**rex.checked, "processes": rex.processes}
     if not synchronous:
         v.receptions = rex.checked["receptions"]
@@ -246,8 +280,11 @@ def read_summary(path: str | Path) -> dict:
         s = json.loads(path.read_text(encoding="utf-8"))
     except OSError as e:
         raise ValueError(f"{path}: cannot read it ({e.strerror or e})") from None
-    except ValueError as e:  # (not UTF-8, not JSON)
+    except ValueError as e:  # (not UTF-8, not JSON, an integer of thousands of digits)
         raise ValueError(f"{path}: expected a run's summary.json (a JSON object), and it is not JSON: {e}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: expected a run's summary.json (a JSON object), and it nests arrays or objects "
+                         "too deeply to read") from None
     if not isinstance(s, dict):
         raise ValueError(f"{path}: expected a run's summary.json (a JSON object), got a {type(s).__name__}")
     return s
@@ -272,11 +309,31 @@ def _compare(expected, got, where: str = "") -> list[str]:
         for i, (a, b) in enumerate(zip(expected, got)):
             diffs += _compare(a, b, f"{where}{i}.")
     elif isinstance(expected, float) or isinstance(got, float):
-        if expected is None or got is None or not math.isclose(expected, got, rel_tol=1e-9, abs_tol=1e-6):
-            diffs.append(f"{where[:-1]}: summary.json {expected!r}, recomputed {got!r}")
-    elif expected != got:
-        diffs.append(f"{where[:-1]}: summary.json {expected!r}, recomputed {got!r}")
+        if not _close(expected, got):
+            diffs.append(f"{where[:-1]}: summary.json {_short(expected)}, recomputed {_short(got)}")
+    elif type(expected) is not type(got) or expected != got:  # (True is not 1, "12" not 12)
+        diffs.append(f"{where[:-1]}: summary.json {_short(expected)}, recomputed {_short(got)}")
     return diffs
+
+
+def _close(a, b) -> bool:
+    """Two numbers equal to the summary's rounding (anything else, a string or a list where a
+    number is, an integer too large for a float, is not)."""
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (a, b)):
+        return False
+    try:
+        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-6)
+    except OverflowError:
+        return False
+
+
+def _short(v, limit: int = 80) -> str:
+    """A value as a difference shows it: its repr, cut to ``limit`` characters."""
+    try:
+        text = repr(v)
+    except (ValueError, RecursionError):  # (an integer of thousands of digits; nesting)
+        text = f"<a {type(v).__name__}>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def publish(path: str | Path, connect: list[str], speed: float, run_id: str | None = None,

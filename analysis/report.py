@@ -22,9 +22,11 @@ The page needs no network access: the data and the scripts are in the file.
 
 from __future__ import annotations
 
+import contextlib
 import html
 import io
 import json
+import os
 from collections import Counter, defaultdict
 from importlib import resources
 from pathlib import Path
@@ -39,7 +41,7 @@ from node.wire import OFF, TX  # noqa: E402
 
 from . import replay  # noqa: E402
 from .foxglove import position_at, robot_colour  # noqa: E402
-from .log import Log, check_output  # noqa: E402
+from .log import Log, check_output, part_file  # noqa: E402
 
 # timeline cell codes (the page's legend shows STATE_NAMES in STATE_COLOURS)
 OFF_C, LISTEN_C, LOST_C, RX_C, COLL_C, TX_C = range(6)
@@ -340,10 +342,11 @@ padding:.5em 0;z-index:10;border-bottom:1px solid #ddd}.controls input[type=rang
 .hint{color:#666;font-size:.9em}"""
 
 
-def build(path: str | Path) -> str:
+def build(path: str | Path, log: Log | None = None) -> str:
+    """The page of the run log at ``path`` (``log``: the same log, already read)."""
     from plotly.offline import get_plotlyjs
 
-    log = Log.read(path)
+    log = log if log is not None else Log.read(path)
     v = replay.verify(path, log=log)
     sc = replay.scenario_of(log)
     scan = _Scan(log, sc, v.decoded)
@@ -434,9 +437,22 @@ def build(path: str | Path) -> str:
 
 
 def write(path: str | Path, out: str | Path) -> Path:
+    """Write the page of the run log at ``path`` to ``out``: in full to a part file beside it,
+    then renamed over it (a page that cannot be made or written leaves ``out`` as it was)."""
     out = Path(out)
     check_output(out, path, "--out")
-    page = build(path)  # (in full before anything is written)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(page)
+    log = Log.read(path)
+    replay.scenario_of(log)  # (a log that is not a run's: refused before anything is written)
+    part = part_file(out)  # (and a folder that cannot be written in, before the page is made)
+    try:
+        page = build(path, log)
+        try:
+            part.write_text(page, encoding="utf-8")
+            os.replace(part, out)
+        except OSError as e:
+            raise OSError(e.errno, f"cannot write it ({e.strerror or e})", str(out)) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            part.unlink(missing_ok=True)
+        raise
     return out

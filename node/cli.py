@@ -333,17 +333,19 @@ def replay(
     from rich.console import Console
 
     from analysis import replay as replay_mod
+    from analysis.log import input_problem
 
     console = Console()
-    _need_file(log_file)
+    if (why := input_problem(log_file)):
+        _fail(why)
     if not verify and not publish and foxglove is None:
         _fail("say --verify, --publish and/or --foxglove PORT")
     if not (speed == 0 or 1e-3 <= speed <= 1e6):  # (nan fails too)
         _fail(f"--speed: expected 0 (as fast as possible) or a factor in 0.001..1000000, got {speed}")
     if foxglove is not None and not 0 <= foxglove <= 65535:
         _fail(f"--foxglove: expected a port in 0..65535 (0: any free one), got {foxglove}")
-    if verify and summary is not None and not summary.is_file():
-        _fail(f"--summary {summary}: no such file")
+    if verify and summary is not None and (why := input_problem(summary, "a run's summary.json")):
+        _fail(f"--summary {why}")
     code = 0
     if verify:
         try:
@@ -351,7 +353,8 @@ def replay(
         except ValueError as e:
             _fail(str(e))
         if v.truncated and not v.damaged:
-            console.print(f"[yellow]warning[/]: the log ends early ({v.truncated}); verified what it holds")
+            console.print(f"[yellow]warning[/]: the log ends early ({v.truncated}); verified what it holds: "
+                          f"{v.covered}")
         for why in v.problems:
             console.print(f"[red]problem[/]: {why}")
         console.print(f"{v.records} messages, {v.receptions} receptions recomputed in {v.seconds:.2f} s "
@@ -365,13 +368,13 @@ def replay(
         console.print(f"re-execution of {rx.get('processes', 0)} robot processes: {rx.get('frames', 0)} frames, "
                       f"{rx.get('positions', 0)} record positions, {rx.get('receptions', 0)} receptions, "
                       f"{rx.get('events', 0)} events and {rx.get('results', 0)} results checked; "
-                      f"{len(v.divergences)} robots diverge")
+                      + replay_mod.divergence_count(v.divergences))
         for d in v.divergences[:50]:
             console.print(f"  [red]diverges[/] {d}")
         for why in v.incomplete[:20]:
             console.print(f"  [yellow]partly[/] {why}")
         if v.summary_checked:
-            console.print(f"summary: {len(v.metric_diffs)} differences from the log")
+            console.print(f"summary: {len(v.metric_diffs)} difference{'' if len(v.metric_diffs) == 1 else 's'} from the log")
             for d in v.metric_diffs[:50]:
                 console.print(f"  [red]differs[/] {d}")
         else:
@@ -627,8 +630,10 @@ def report(
 ) -> None:
     """One self-contained HTML page: topology, timeline, allocation map, metrics."""
     from analysis import report as report_mod
+    from analysis.log import input_problem
 
-    _need_file(log_file)
+    if (why := input_problem(log_file)):
+        _fail(why)
     try:
         typer.echo(str(report_mod.write(log_file, out)))
     except ValueError as e:
@@ -643,8 +648,10 @@ def export_foxglove(
     """The run for Foxglove: a 3D scene (robots, tasks, links, routes), Log messages and per-round metrics with
     Foxglove's schemas, and the raw traffic as JSON (open with docs/foxglove-layout.json)."""
     from analysis import foxglove
+    from analysis.log import input_problem
 
-    _need_file(log_file)
+    if (why := input_problem(log_file)):
+        _fail(why)
     try:
         counts = foxglove.export(log_file, out)
     except ValueError as e:

@@ -281,6 +281,18 @@ def test_a_forged_frame_is_flagged_at_its_tick_and_robot(tmp_path):
         [str(d) for d in v.divergences[:5]]
     res = CliRunner().invoke(app, ["replay", str(bad), "--verify"])
     assert res.exit_code == 1 and f"tick {target.tick} robot {node}" in res.output, res.output
+    # the count says divergences, and in how many robots (before: "N robots diverge", N the divergences)
+    said = " ".join(res.output.split())
+    assert f"results checked; {replay.divergence_count(v.divergences)} diverges tick" in said, said
+
+
+def test_the_divergence_count_says_how_many_and_in_how_many_robots():
+    from analysis.reexec import Divergence
+
+    assert replay.divergence_count([]) == "0 divergences"
+    assert replay.divergence_count([Divergence(5, 3, "x")]) == "1 divergence (robot 3)"
+    assert replay.divergence_count([Divergence(t, 3, "x") for t in range(4)]) == "4 divergences (robot 3)"
+    assert replay.divergence_count([Divergence(t, t % 4, "x") for t in range(12)]) == "12 divergences in 4 robots"
 
 
 def test_a_frame_the_robot_never_sent_is_flagged(tmp_path):
@@ -510,3 +522,21 @@ def test_a_recorded_run_is_served_to_a_foxglove_client_in_time_order(tmp_path):
                 got += 1
     t.join(60)
     assert got == counts["scene"] == 2 and times == sorted(times)
+
+
+def test_a_logs_scenario_never_makes_replay_open_a_file_it_names(tmp_path):
+    # a log is untrusted: its scenario named tasks.file, and replay, report and export opened
+    # that path on this machine (a FIFO hung them, /dev/zero filled the memory). A run records
+    # what its files held (node.scenario._self_contained), so no log of this version names one
+    from types import SimpleNamespace
+
+    from analysis.replay import scenario_of
+
+    (tmp_path / "t.json").write_text("[[1, 1]]")
+    text = '[allocation]\nstrategy = "dbta"\n[tasks]\npattern = "explicit"\nfile = "t.json"\n'
+    log = SimpleNamespace(path=tmp_path / "run.mcap", damaged=None, truncated=None,
+                          metadata={"run": {"scenario_toml": text, "scenario_source": str(tmp_path / "s.toml")}})
+    with pytest.raises(ValueError) as ei:
+        scenario_of(log)
+    assert "the scenario recorded in the log" in str(ei.value) and "tasks.file" in str(ei.value)
+    assert "a log's scenario holds what its files held" in str(ei.value)
