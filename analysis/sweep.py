@@ -241,14 +241,8 @@ def _row_problem(r: dict) -> str | None:
                 continue  # (a metric the run did not have)
             if not INT_TEXT.fullmatch(v):
                 return f"{c} {_show(v)} is not an integer"
-            n = int(v)
-            if c in bounds:
-                try:
-                    bounds[c](n)
-                except ValueError as e:
-                    return f"{c} {_show(v)} is out of range (expected {e})"
-            elif not 0 <= n <= MAX_METRIC:
-                return f"{c} {_show(v)} is out of range (expected 0 to {MAX_METRIC:g})"
+            if (why := _out_of_range(c, v, int(v), bounds)):
+                return why
         elif c in FLOATS or c == "range_m":
             if v == "":
                 continue  # (a metric the run did not have; range_m: the scenario's)
@@ -258,15 +252,23 @@ def _row_problem(r: dict) -> str | None:
                 x = math.nan
             if not math.isfinite(x):
                 return f"{c} {_show(v)} is not a finite number"
-            if c in bounds:
-                try:
-                    bounds[c](x)
-                except ValueError as e:
-                    return f"{c} {_show(v)} is out of range (expected {e})"
-            elif not 0 <= x <= MAX_METRIC:
-                return f"{c} {_show(v)} is out of range (expected 0 to {MAX_METRIC:g})"
+            if (why := _out_of_range(c, v, x, bounds)):
+                return why
     if None in r:  # (DictReader's key for fields beyond the header)
         return "more fields than the header"
+    return None
+
+
+def _out_of_range(c: str, v: str, x: float, bounds: dict) -> str | None:
+    """Why column ``c``'s value ``x`` (written ``v``) is out of its range, or None: the scenario
+    file's bounds for a cell's numbers, 0..MAX_METRIC for a metric."""
+    if c in bounds:
+        try:
+            bounds[c](x)
+        except ValueError as e:
+            return f"{c} {_show(v)} is out of range (expected {e})"
+    elif not 0 <= x <= MAX_METRIC:
+        return f"{c} {_show(v)} is out of range (expected 0 to {MAX_METRIC:g})"
     return None
 
 
