@@ -646,8 +646,11 @@ class DbtaApp(_Allocating):
         never ran the rounds that would: a tester's 4-robot fleet, robot 0 killed while tasks
         still arrived, lost its 4 tasks (the survivors completed 2 rounds without it, then had
         nothing left to bid on and stopped for good). A robot that had nothing to bid when last
-        heard may simply have stopped: only watch rounds can tell."""
-        if self.watch_enabled() or not self.scenario.membership.enabled:
+        heard may simply have stopped: only watch rounds can tell. Not with moving radios,
+        whose robots leave the view by driving away, alive: the fleet went on until it had
+        re-pooled their tasks, and the mobility sweep's runs at 25 m came out worse (DBTA on
+        static tasks: makespan +4 to +16 % on 3 of 5 seeds, radio-on +4 to +11 %)."""
+        if self.watch_enabled() or not self.scenario.membership.enabled or self.scenario.radio.mobility == "follow":
             return False
         return any(self.out_complete.get(j, 0) and j not in self.gone and not self.quiet_when_heard.get(j)
                    for j in range(self.scenario.n) if j != self.node)
