@@ -60,9 +60,11 @@ def _fail(message: str) -> NoReturn:
     raise typer.Exit(2)
 
 
-def _need_file(path: Path) -> None:
-    if not path.is_file():
-        _fail(f"{path}: no such file")
+def _need_file(path: Path, what: str = "a run's MCAP log") -> None:
+    from analysis.log import input_problem
+
+    if (why := input_problem(path, what)):
+        _fail(why)
 
 
 def _scenario(path: Path, robots: Optional[int], seed: Optional[int], **more) -> Scenario:
@@ -333,19 +335,19 @@ def replay(
     from rich.console import Console
 
     from analysis import replay as replay_mod
-    from analysis.log import input_problem
-
     console = Console()
-    if (why := input_problem(log_file)):
-        _fail(why)
+    _need_file(log_file)
     if not verify and not publish and foxglove is None:
         _fail("say --verify, --publish and/or --foxglove PORT")
     if not (speed == 0 or 1e-3 <= speed <= 1e6):  # (nan fails too)
         _fail(f"--speed: expected 0 (as fast as possible) or a factor in 0.001..1000000, got {speed}")
     if foxglove is not None and not 0 <= foxglove <= 65535:
         _fail(f"--foxglove: expected a port in 0..65535 (0: any free one), got {foxglove}")
-    if verify and summary is not None and (why := input_problem(summary, "a run's summary.json")):
-        _fail(f"--summary {why}")
+    if verify and summary is not None:
+        from analysis.log import input_problem
+
+        if (why := input_problem(summary, "a run's summary.json")):
+            _fail(f"--summary {why}")
     code = 0
     if verify:
         try:
@@ -405,20 +407,6 @@ def replay(
             _fail(f"--foxglove {foxglove}: cannot serve there ({str(e).splitlines()[0][:120]}); pick another port")
         console.print("served " + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
     raise typer.Exit(code)
-
-
-def _int_range(text: str, what: str) -> list[int]:
-    """'10..140:10' or '10,20,30' or '140'."""
-    try:
-        if ".." in text:
-            lo, rest = text.split("..")
-            hi, _, step = rest.partition(":")
-            return list(range(int(lo), int(hi) + 1, int(step or 1)))
-        return [int(x) for x in text.split(",") if x]
-    except ValueError:
-        _fail(f"{what}: expected N, N,M,... or LO..HI[:STEP], got {text!r}")
-
-
 
 
 @app.command()
@@ -609,7 +597,7 @@ def figures(
     """The paper's figures from a sweep table (PNG and SVG)."""
     from analysis import figures as figures_mod
 
-    _need_file(results)
+    _need_file(results, "a sweep's CSV table")
     if out.exists() and not out.is_dir():
         _fail(f"-o {out}: expected a folder for the figures, and that is a file")
     notes: list[str] = []
@@ -630,10 +618,8 @@ def report(
 ) -> None:
     """One self-contained HTML page: topology, timeline, allocation map, metrics."""
     from analysis import report as report_mod
-    from analysis.log import input_problem
 
-    if (why := input_problem(log_file)):
-        _fail(why)
+    _need_file(log_file)
     try:
         typer.echo(str(report_mod.write(log_file, out)))
     except ValueError as e:
@@ -648,10 +634,8 @@ def export_foxglove(
     """The run for Foxglove: a 3D scene (robots, tasks, links, routes), Log messages and per-round metrics with
     Foxglove's schemas, and the raw traffic as JSON (open with docs/foxglove-layout.json)."""
     from analysis import foxglove
-    from analysis.log import input_problem
 
-    if (why := input_problem(log_file)):
-        _fail(why)
+    _need_file(log_file)
     try:
         counts = foxglove.export(log_file, out)
     except ValueError as e:

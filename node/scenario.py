@@ -357,7 +357,12 @@ class Scenario:
         return out
 
     def hops(self) -> list[list[int]] | None:
-        """Hops between every two robots over the communication graph; None if disconnected."""
+        """Hops between every two robots over the communication graph; None if disconnected
+        (computed once: `mrta run` asks for the diameter, the warnings and the summary's)."""
+        return self._hops
+
+    @cached_property
+    def _hops(self) -> list[list[int]] | None:
         adj = self.comm_neighbours()
         out = []
         for s in range(self.n):
