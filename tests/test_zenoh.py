@@ -343,10 +343,13 @@ def test_a_hostile_client_on_the_bus_crashes_nothing_and_changes_nothing(tmp_pat
     assert v.malformed >= len(bad_events) + len(bad_results)  # recorded, and dropped by the verifier too
 
 
-def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_file):
+@pytest.mark.parametrize("realtime", [True, False])
+def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_file, realtime):
     # the launcher (and the router it embeds) is SIGKILLed during the run: the robots and the
     # recorder notice its liveliness token go and stop (exit code 6) instead of lingering until
-    # their start or stall timeouts (120 s); the recorder closes a complete log
+    # their start or stall timeouts (120 s); the recorder closes a complete log. Robots in
+    # lockstep (not realtime) had lost every neighbour at once, run their remaining rounds
+    # alone in a moment and ended "finished" with exit code 0.
     import os
     import select
     import signal
@@ -361,7 +364,7 @@ def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_fi
     out = tmp_path / "run"
     code = (f"from node.launcher import RunOptions, launch; from node.scenario import load; "
             f"launch(load({str(path)!r}), RunOptions(out={str(out)!r}, transport='zenoh', run_id='orphans', "
-            f"listen={endpoint!r}, realtime=True))")
+            f"listen={endpoint!r}, realtime={realtime}))")
     launcher = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         started = threading.Event()
@@ -398,9 +401,61 @@ def test_robots_and_recorder_stop_when_their_launcher_dies(tmp_path, scenario_fi
     logs = sorted((out / "logs").glob("*.log"))
     assert len(logs) == 9
     for f in logs:
-        assert LAUNCHER_GONE in f.read_text(errors="replace"), f.name
+        text = f.read_text(errors="replace")
+        assert LAUNCHER_GONE in text, f.name
+        assert "exit code 0" not in text and "complete at slot" not in text.split(LAUNCHER_GONE)[-1], f.name
     log_ = Log.read(out / "run.mcap")
     assert not log_.truncated and any(m.topic == "air" for m in log_.messages)
+
+
+def test_robots_in_lockstep_stop_when_a_deployments_router_goes(tmp_path, scenario_file):
+    # `mrta router`, `mrta node` per robot and `mrta record`, no launcher; the router is stopped
+    # mid-run and started again. Every token of the run had vanished at once, and each robot in
+    # lockstep took that for the deaths of all its neighbours: it ran its remaining rounds alone,
+    # "complete", and ended with exit code 0; the recorder's robots were all gone, so it closed a
+    # log without a result and exit code 0. Now the robots stop (exit code 6, the reason in
+    # their logs), and the recorder waits for the router, then for robots that come back, and
+    # ends with exit code 6: what was sent meanwhile is missing from its log.
+    import signal
+
+    from node.transport.zenoh_bus import ROUTER_GONE
+
+    from .hosts import mrta_argv, start, wait_all
+
+    path = scenario_file("line.toml", rounds=400, period_ms=500, max_slots=100)
+    sc = load(path)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run_id = "router-goes"
+
+    def router(name: str):
+        return start(mrta_argv(["mrta", "router", "--listen", endpoint]), log=tmp_path / name)
+
+    first = router("router-1.log")
+    procs = [start(mrta_argv(["mrta", "node", "--id", str(k), str(path), "--connect", endpoint, "--run", run_id]),
+                   log=tmp_path / f"robot-{k}.log") for k in range(sc.n)]
+    procs.append(start(mrta_argv(["mrta", "record", str(path), "--connect", endpoint, "--run", run_id,
+                                  "--out", str(tmp_path / "run.mcap")]), log=tmp_path / "recorder.log"))
+    second = None
+    try:
+        started = threading.Event()
+        with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
+            sub = s.declare_subscriber(f"mrta/{run_id}/event/*", lambda sample: started.set())
+            assert started.wait(120), "the run never started"
+            sub.undeclare()
+        first.send_signal(signal.SIGTERM)
+        assert wait_all([first], 30) == [0]
+        second = router("router-2.log")
+        codes = wait_all(procs, 120)
+    finally:
+        for p in procs + [first] + ([second] if second else []):
+            if p.poll() is None:
+                p.kill()
+        wait_all(procs + [first] + ([second] if second else []), 30)
+    assert codes == [6] * (sc.n + 1)
+    for k in range(sc.n):
+        text = (tmp_path / f"robot-{k}.log").read_text(errors="replace")
+        assert ROUTER_GONE in text and "exit code 6" in text, k
+    assert "went away during the run" in (tmp_path / "recorder.log").read_text(errors="replace")
 
 
 def test_bench_reports_the_launchers_cpu_per_message(tmp_path):

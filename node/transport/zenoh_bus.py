@@ -52,7 +52,7 @@ from ..wire import Malformed, decode_json, decode_pose, decode_result, encode_js
 
 log = logging.getLogger(__name__)
 
-AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN = range(9)
+AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN, SETTLE = range(10)
 HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 # The main thread never sleeps longer than this at once: a signal (Ctrl-C, SIGTERM) the kernel
 # hands to one of Zenoh's threads instead only marks Python's handler as pending, and the main
@@ -60,6 +60,8 @@ HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 # whole wait: reproduced with tgkill to its Zenoh thread)
 SIGNALS_EVERY_S = 0.2
 HISTORY_ASKS = 240  # at most this many asks for the same gap
+GONE_GRACE_S = 1.0  # a robot's token gone is a death only if the router is still there this long after
+ROUTER_WAIT_S = 120.0  # a recorder whose router went waits this long for it (as a robot for a record)
 QUERY_TIMEOUT_S = 10.0  # a liveliness query unanswered this long is given up (see _alive_now)
 WAKE = b"wake"  # the attachment of a wake-up put into a robot's own channel
 AIR_BACKLOG = 1 << 16  # records a neighbour's channel holds (a neighbour cannot run far ahead of a robot it waits for)
@@ -201,6 +203,25 @@ def _absent_as_present(key: str) -> str | None:
 
 
 LAUNCHER_GONE = "its launcher (and the launcher's router) went away: the run is over"
+ROUTER_GONE = ("its router went away: a robot in lockstep cannot tell the records lost with it from "
+               "deaths, so the run is over for it")
+
+
+def _cut_off(session, had_router: bool) -> bool:
+    """The session had a router and has none now. Every token of the run then vanishes at once:
+    not a fleet that died, a bus that went (the embedded router with its launcher, or a
+    deployment's ``mrta router``). A router killed takes its links first, so the deletes come
+    after; a router stopped cleanly undeclares every token before it closes its links
+    (measured with zenoh 1.10: the last delete 0.6 ms before the link), so a token gone is
+    taken as a death only ``GONE_GRACE_S`` later, if the router is still there (:func:`_later`)."""
+    return had_router and not list(session.info.routers_zid())
+
+
+def _later(put, item: tuple) -> None:
+    """``put(item)`` ``GONE_GRACE_S`` from now, from a timer thread."""
+    t = threading.Timer(GONE_GRACE_S, put, (item,))
+    t.daemon = True
+    t.start()
 
 
 def _wait_start(inbox: "_Inbox", expected: set[str], timeout_s: float, on_item, stop=lambda: False) -> None:
@@ -627,15 +648,35 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                                                        lambda s: inbox.control((POSE, s.payload.to_bytes(), None))))
         recorder_key = _alive_key(prefix, "recorder")
         launcher_key = _alive_key(prefix, "launcher")
-        state = {"acked": False, "recorder": True, "bad_poses": 0, "launcher": False, "launcher_gone": False}
+        state = {"acked": False, "recorder": True, "bad_poses": 0, "launcher": False, "launcher_gone": False,
+                 "router_gone": False, "started": False}
+        had_router = bool(list(session.info.routers_zid()))
+        doubtful: set[int] = set()  # robots whose tokens went less than GONE_GRACE_S ago
+
+        def bus_gone() -> bool:
+            """Not deaths: the bus went (:func:`_cut_off`). Started by a launcher, its router went
+            with it; a robot in lockstep would otherwise run its remaining rounds alone and report
+            them complete. A robot paced to the wall clock (robocars) carries on and takes its
+            neighbours back when the router returns (their tokens come back), and so does every
+            robot at the start barrier, where nothing has been lost yet."""
+            if not (state["started"] and (state["launcher"] or not realtime) and _cut_off(session, had_router)):
+                return False
+            state["launcher_gone" if state["launcher"] else "router_gone"] = True
+            return True
 
         def handle(item) -> None:
             kind, a, b = item
             if kind == AIR:
                 robot.receive_air(a, b)
+            elif kind == GONE and bus_gone():
+                pass
             elif kind == GONE:
                 k = _robot_of(a)
-                if k is not None and k != node:
+                if k is not None and k != node and state["started"] and (state["launcher"] or not realtime):
+                    if k not in doubtful:
+                        doubtful.add(k)
+                        _later(inbox.control, (SETTLE, k, None))
+                elif k is not None and k != node:
                     robot.peer_gone(k)
                 elif a == recorder_key:
                     state["recorder"] = False
@@ -643,8 +684,14 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                     state["launcher_gone"] = True
             elif kind == ALIVE and a == launcher_key:
                 state["launcher"] = True  # started by a launcher: stop when it goes
+            elif kind == SETTLE and a in doubtful and not bus_gone():
+                doubtful.discard(a)
+                robot.peer_gone(a)
             elif kind == ALIVE:  # after the start: a robot that died runs again (--rejoin)
                 k = _robot_of(a)
+                if k in doubtful:  # (it went and came back within the grace)
+                    doubtful.discard(k)
+                    robot.peer_gone(k)
                 if k is not None and k != node and k in robot.neighbours:
                     robot.peer_back(k)
             elif kind == GRANT:  # rejoined: a neighbour that takes this robot back only now
@@ -702,6 +749,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                  "rejoined" if rejoin else "started", run_id, len(robot.neighbours), scenario.chaos.rounds,
                  platform.machine(), platform.python_version())
         code = 0
+        state["started"] = True
         if pacer is not None:
             # a rejoining robot's clock: its neighbours' latest tick is now
             pacer.start(at_tick=rejoined_at if rejoin else 0)
@@ -723,8 +771,9 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 follow_subs()
             if robot.done and robot.neighbours_finished() and (state["acked"] or not state["recorder"]):
                 break
-            if state["launcher_gone"]:
-                log.error("robot %d: %s; stopping at tick %d", node, LAUNCHER_GONE, shim.tick)
+            if state["launcher_gone"] or state["router_gone"]:
+                log.error("robot %d: %s; stopping at tick %d", node,
+                          LAUNCHER_GONE if state["launcher_gone"] else ROUTER_GONE, shim.tick)
                 code = 6
                 break
             took = inbox.drain(robot.receive_air)  # every record already here, before waiting
@@ -759,7 +808,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 inbox.drain(robot.receive_air)  # (the record that ended the wait, and any since)
             while items:  # take everything already queued before stepping again
                 item = items.popleft()
-                if item[0] == GONE:  # a neighbour's records published before its token went first
+                if item[0] in (GONE, SETTLE):  # a neighbour's records published before its token went first
                     inbox.drain(robot.receive_air)
                 handle(item)
             if robot.shim.gaps:
@@ -840,6 +889,28 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                 if s.kind == zenoh.SampleKind.PUT else None, history=True)
             token = session.liveliness().declare_token(_alive_key(prefix, "recorder"))
             plen = len(prefix) + 1
+            had_router = bool(list(session.info.routers_zid()))
+            cut: set[int] = set()  # robots whose tokens went with the router (see _cut_off)
+            back = {"at": None}  # when the router came back
+            acked: set[int] = set()  # robots whose results were acknowledged (they leave next)
+            doubtful: set[int] = set()  # robots whose tokens went less than GONE_GRACE_S ago
+
+            def router_went(k: int) -> None:
+                if launcher_seen["up"]:
+                    # the launcher's router went with the launcher: every token vanished at
+                    # once, and the robots' going came before the launcher's own delete
+                    # reached on_launcher (the log then did not say why the run ended)
+                    log.error("recorder: %s; closing the log", LAUNCHER_GONE)
+                    stop["now"] = stop["launcher_gone"] = True
+                    return
+                # a deployment's router went: wait for it, and for the robots to come back
+                if not stop.get("router_gone"):
+                    log.error("recorder: its router went away; waiting for it and the robots")
+                if not cut:
+                    back["lost"] = time.monotonic()
+                stop["router_gone"] = True
+                back["at"] = None
+                cut.add(k)
 
             def write(key: str, payload: tuple[bytes, int]) -> tuple[str, int] | None:
                 """Record one message; (topic, robot) if it was a robot's, else None."""
@@ -853,6 +924,16 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
             gc.freeze()
             gc.disable()
             while pending and not stop["now"]:
+                if cut and not _cut_off(session, had_router):
+                    # the router is back: robots paced to the wall clock declare their tokens
+                    # again (ALIVE below); those that have not within QUERY_TIMEOUT_S stopped
+                    back["at"] = back["at"] or time.monotonic()
+                    if time.monotonic() - back["at"] > QUERY_TIMEOUT_S:
+                        pending -= cut
+                        cut.clear()
+                elif cut and time.monotonic() - back["lost"] > ROUTER_WAIT_S:
+                    log.error("recorder: no router for %.0f s; closing the log", ROUTER_WAIT_S)
+                    break
                 try:
                     kind, key, payload = q.get(timeout=1.0)
                 except queue.Empty:
@@ -866,22 +947,37 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
                     if written is not None and written[0] == "result" and _result_ok(payload[0], scenario, written[1]):
                         session.put(f"{prefix}/ack/{written[1]}", b"1",
                                     congestion_control=zenoh.CongestionControl.BLOCK)
+                        acked.add(written[1])
                 elif kind == GONE:
                     k = _robot_of(key)
-                    if k is not None:
+                    if k is None:
+                        continue
+                    if _cut_off(session, had_router):
+                        router_went(k)
+                    elif k in acked:  # (finished: it leaves once acknowledged)
                         pending.discard(k)
+                    elif k not in doubtful:  # died, or the first of a router's going (see _cut_off)
+                        doubtful.add(k)
+                        _later(q.put, (SETTLE, key, None))
+                elif kind == SETTLE:
+                    k = _robot_of(key)
+                    if k in doubtful:
+                        doubtful.discard(k)
+                        if _cut_off(session, had_router):
+                            router_went(k)
+                        else:
+                            pending.discard(k)
                 elif kind == ALIVE:  # (a robot started again after it died: wait for it too)
                     k = _robot_of(key)
                     if k is not None:
                         pending.add(k)
+                        cut.discard(k)
+                        doubtful.discard(k)
+                        acked.discard(k)
             gc.enable()
-            if launcher_seen["up"] and not stop.get("launcher_gone") and not pending and \
-                    _alive_key(prefix, "launcher") not in _alive_now(session, prefix, 1.0):
-                # the launcher's router went with the launcher: every token of the run vanished at
-                # once, and the robots' going can empty ``pending`` before the launcher's own
-                # delete reaches on_launcher (the log then did not say why the run ended)
-                log.error("recorder: %s; closing the log", LAUNCHER_GONE)
-                stop["launcher_gone"] = True
+            if stop.get("router_gone"):
+                log.error("recorder: the router went away during the run: what was sent meanwhile "
+                          "is missing from the log")
             sub.undeclare()
             while True:  # what arrived before the subscriber closed is kept
                 try:
@@ -898,4 +994,4 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
         rec.finish()
         for s, h in old.items():
             signal.signal(s, h)
-    return 6 if stop.get("launcher_gone") else 0
+    return 6 if stop.get("launcher_gone") or stop.get("router_gone") else 0
