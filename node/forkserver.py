@@ -12,7 +12,10 @@ the parent (forking a process with Zenoh's runtime threads would be unsafe: DESI
 Protocol, one JSON object per line: the launcher writes ``{"argv": [...], "log": path}``; the
 server answers ``{"pid": N}`` (or ``{"error": "..."}``) in request order and, whenever a child
 ends, ``{"exit": N, "code": C}`` (C as :attr:`subprocess.Popen.returncode`: negative for a
-signal). The server ends when its input closes and every child has ended.
+signal). The server ends when its input closes and every child has ended. ``{"kill": S}`` sends
+signal S to every child it has (the launcher's way out when it is interrupted or fails: a
+child whose pid it had not read yet would otherwise be left running). A child dies with the
+server (``PR_SET_PDEATHSIG``): nobody would report its exit.
 
 The launcher side is :class:`ForkServer`, whose :meth:`ForkServer.spawn` returns a
 :class:`Forked` that behaves like the few :class:`subprocess.Popen` methods the launcher uses.
@@ -41,10 +44,24 @@ def _preload() -> None:
         importlib.import_module(name)
 
 
-def _child(argv: list[str], log: str, fds: tuple[int, ...]) -> None:
+def _die_with_parent(parent: int) -> None:
+    """Linux: SIGKILL when the process that forked this one ends (if it already has, now)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # (not Linux)
+        return
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _child(argv: list[str], log: str, fds: tuple[int, ...], parent: int) -> None:
     """In the forked child: logs to ``log``, runs the command, never returns."""
     code = 1
     try:
+        _die_with_parent(parent)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (blocked in the server: ForkServer)
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)  # (Ctrl-C: as a fresh interpreter)
@@ -94,6 +111,7 @@ def serve() -> int:
     inp, out = sys.stdin.buffer, sys.stdout
     stdin_fd = inp.fileno()
     children: set[int] = set()
+    me = os.getpid()
     buf = b""
     open_input = True
 
@@ -136,13 +154,20 @@ def serve() -> int:
                 line, buf = buf.split(b"\n", 1)
                 try:
                     req = json.loads(line)
+                    if "kill" in req:
+                        for pid in children:
+                            try:
+                                os.kill(pid, int(req["kill"]))
+                            except ProcessLookupError:
+                                pass
+                        continue
                     argv, log = [str(a) for a in req["argv"]], str(req["log"])
                 except (ValueError, KeyError, TypeError) as e:
                     say({"error": f"bad request: {e}"})
                     continue
                 pid = os.fork()
                 if pid == 0:
-                    _child(argv, log, (rfd, wfd))
+                    _child(argv, log, (rfd, wfd), me)
                 children.add(pid)
                 say({"pid": pid})
         reap()
@@ -184,8 +209,15 @@ class ForkServer:
     """The launcher's end: starts the server, forks robots through it, learns their exits."""
 
     def __init__(self, env: dict[str, str] | None = None):
-        self.proc = subprocess.Popen([sys.executable, "-m", "node.forkserver"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, env=env)
+        # Ctrl-C reaches the whole process group, and the server would take it while it starts,
+        # before serve() ignores it (a KeyboardInterrupt traceback on the user's terminal): it
+        # starts with SIGINT blocked (a mask outlives exec), and its children unblock it
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "node.forkserver"], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, env=env)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         self.cond = threading.Condition()
         self._replies: list[dict] = []
         self._children: dict[int, Forked] = {}
@@ -221,15 +253,36 @@ class ForkServer:
         with self.cond:
             self.proc.stdin.write((json.dumps({"argv": argv, "log": str(log)}) + "\n").encode())  # type: ignore
             self.proc.stdin.flush()  # type: ignore[union-attr]
-            if not self.cond.wait_for(lambda: self._replies, timeout_s):
+            try:
+                answered = self.cond.wait_for(lambda: self._replies, timeout_s)
+            except BaseException:  # (Ctrl-C) the request is out: know the child, to stop it too
+                if self.cond.wait_for(lambda: self._replies, 5):
+                    try:
+                        self._take(self._replies.pop(0))
+                    except RuntimeError:  # (it refused: nothing to stop)
+                        pass
+                raise
+            if not answered:
                 raise RuntimeError("the fork server did not answer")
-            msg = self._replies.pop(0)
-            if "pid" not in msg:
-                raise RuntimeError(msg.get("error", "the fork server refused"))
-            child = self._children[msg["pid"]] = Forked(self, msg["pid"])
-            if msg["pid"] in self._exits:  # (ended before its pid was read)
-                child.returncode, child.cpu_s = self._exits.pop(msg["pid"])
-            return child
+            return self._take(self._replies.pop(0))
+
+    def _take(self, msg: dict) -> Forked:
+        """The server's answer to a request: the child it forked (under ``cond``)."""
+        if "pid" not in msg:
+            raise RuntimeError(msg.get("error", "the fork server refused"))
+        child = self._children[msg["pid"]] = Forked(self, msg["pid"])
+        if msg["pid"] in self._exits:  # (ended before its pid was read)
+            child.returncode, child.cpu_s = self._exits.pop(msg["pid"])
+        return child
+
+    def kill_all(self, sig: int = signal.SIGKILL) -> None:
+        """Signal every child the server has, known here or not (see the module's protocol)."""
+        try:
+            with self.cond:
+                self.proc.stdin.write((json.dumps({"kill": int(sig)}) + "\n").encode())  # type: ignore
+                self.proc.stdin.flush()  # type: ignore[union-attr]
+        except (OSError, ValueError):  # (the server is gone, or its input closed)
+            pass
 
     def close(self) -> None:
         """No more children; the server ends once every child has."""

@@ -12,6 +12,7 @@ Either way the run leaves ``OUT/run.mcap`` and ``OUT/summary.json``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -20,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field, replace
@@ -212,6 +214,26 @@ def check_options(scenario: Scenario, opts: RunOptions) -> None:
             raise ValueError(f"restart of robot {k} at round {r}: it must be killed (kill) in an earlier round")
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (``kill``, systemd, ``docker stop``) ends a run as Ctrl-C does: robots stopped,
+    the log closed, one line. It used to end the launcher at once, leaving the recorder and
+    robots forked during start-up running until their own timeouts. (Main thread only: where
+    Python runs signal handlers.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def launch(scenario: Scenario, opts: RunOptions) -> dict:
     check_options(scenario, opts)
     out = Path(opts.out)
@@ -220,10 +242,11 @@ def launch(scenario: Scenario, opts: RunOptions) -> dict:
     run_id = opts.run_id or run_id_of(f"{scenario.name}-{uuid.uuid4().hex[:8]}")
     if (why := run_id_problem(run_id)):
         raise ValueError(f"run id {run_id!r}: expected {why}")
-    if opts.transport == "inproc":
-        summary = _launch_inproc(scenario, opts, out, run_id)
-    else:
-        summary = _launch_zenoh(scenario, opts, out, run_id)
+    with _sigterm_as_interrupt():
+        if opts.transport == "inproc":
+            summary = _launch_inproc(scenario, opts, out, run_id)
+        else:
+            summary = _launch_zenoh(scenario, opts, out, run_id)
     landed = summary["killed_at_round"]  # the round at whose start each kill landed
     for k, r in sorted(opts.kill.items()):  # the external faults, as the scripted ones are reported
         at = landed.get(str(k))
@@ -525,6 +548,19 @@ def _launch_zenoh(scenario: Scenario, opts: RunOptions, out: Path, run_id: str) 
                     break
                 if kind == "result":
                     _take_result(*payload, results, scenario, rejects)
+        except BaseException:
+            # interrupted (Ctrl-C, or SIGTERM: see below) or failed: every robot goes, those
+            # the fork server forked whose pids were not read yet too; the recorder is asked
+            # to close its log first
+            if forks is not None:
+                forks.kill_all()
+            if recorder is not None and recorder.poll() is None:
+                recorder.terminate()
+                try:
+                    recorder.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    pass
+            raise
         finally:
             for tok in absent.values():
                 tok.undeclare()

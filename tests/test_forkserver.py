@@ -78,3 +78,59 @@ def test_robots_started_without_the_fork_server_run_the_same(tmp_path, monkeypat
     assert log.receptions(tmp_path / "f" / "run.mcap") == log.receptions(tmp_path / "p" / "run.mcap") \
         == log.receptions(tmp_path / "i" / "run.mcap")
     assert forked["per_round"] == plain["per_round"] == inproc["per_round"]
+
+
+def _waiting_robot(server: ForkServer, tmp_path, name: str):
+    """A child that stays up: a robot waiting for a router nobody runs (300 s)."""
+    return server.spawn(["node", "--id", "0", str(REPO / "scenarios" / "line.toml"), "--connect",
+                         f"tcp/127.0.0.1:{free_port()}", "--connect-timeout", "300"], tmp_path / name)
+
+
+def test_a_spawn_interrupted_while_the_server_answers_leaves_no_child_behind(tmp_path, monkeypatch):
+    # Ctrl-C in the launcher while it waited for the server's answer: the child was forked, but
+    # its pid never read, so the launcher did not stop it and it ran on (until its own timeout,
+    # 120 s, long after the launcher had gone). Now the interrupted spawn still takes the child,
+    # and kill_all stops every child the server has.
+    server = ForkServer({**ENV})
+    try:
+        calls = []
+        real = server.cond.wait_for
+
+        def interrupted(pred, timeout=None):
+            calls.append(pred)
+            if len(calls) == 1:
+                raise KeyboardInterrupt
+            return real(pred, timeout)
+
+        monkeypatch.setattr(server.cond, "wait_for", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            _waiting_robot(server, tmp_path, "r.log")
+        monkeypatch.setattr(server.cond, "wait_for", real)
+        [child] = server._children.values()
+        assert child.poll() is None
+        server.kill_all()
+        assert child.wait(timeout=60) == -signal.SIGKILL
+    finally:
+        server.close()
+    assert server.proc.returncode == 0
+
+
+def test_a_child_dies_with_the_fork_server(tmp_path):
+    # nobody would report its exit: it used to run on, its parent pid 1
+    import os
+    import select
+
+    server = ForkServer({**ENV})
+    child = _waiting_robot(server, tmp_path, "r.log")
+    fd = os.pidfd_open(child.pid)
+    try:
+        assert not select.select([fd], [], [], 0)[0], (tmp_path / "r.log").read_text()  # (up)
+        server.proc.kill()
+        server.proc.wait()
+        assert select.select([fd], [], [], 60)[0], "the child outlived the server"
+    finally:
+        os.close(fd)
+        try:
+            os.kill(child.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

@@ -458,6 +458,59 @@ def test_robots_in_lockstep_stop_when_a_deployments_router_goes(tmp_path, scenar
     assert "went away during the run" in (tmp_path / "recorder.log").read_text(errors="replace")
 
 
+def _marked(marker: str) -> list[int]:
+    """Processes whose environment holds MRTA_TEST_MARK=marker."""
+    import os
+
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if f"MRTA_TEST_MARK={marker}".encode() in f.read().split(b"\0"):
+                    found.append(int(pid))
+        except OSError:
+            pass
+    return found
+
+
+@pytest.mark.parametrize("when", ["starting", "running"])
+def test_sigterm_to_mrta_run_stops_every_process_and_closes_the_log(tmp_path, scenario_file, when):
+    # SIGTERM (kill, systemd, docker stop) used to end the launcher at once: no word, and the
+    # recorder and the robots forked during start-up ran on until their own timeouts (60-120 s).
+    # Now it ends the run as Ctrl-C does: everything stops, the recorder closes its log.
+    import signal
+    import subprocess
+    import time
+
+    from .hosts import ENV, mrta_argv
+
+    path = scenario_file("line.toml", rounds=400, period_ms=500, max_slots=100)
+    out = tmp_path / "run"
+    marker = f"sigterm-{when}-{tmp_path.name}"
+    proc = subprocess.Popen(mrta_argv(["mrta", "run", str(path), "--out", str(out), "--quiet"]),
+                            env={**ENV, "MRTA_TEST_MARK": marker}, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        # (a condition, polled: the first robot's log exists / says the run started)
+        log0 = out / "logs" / "robot-0.log"
+        deadline = time.monotonic() + 120
+        while not (log0.exists() and (when == "starting" or "started run" in log0.read_text(errors="replace"))):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read().decode()
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err.decode()
+    assert "Traceback" not in err.decode(), err.decode()
+    left = _marked(marker)
+    for pid in left:
+        subprocess.run(["kill", "-9", str(pid)])
+    assert not left, f"{len(left)} processes of the run left running"
+    if when == "running":
+        assert not log.Log.read(out / "run.mcap").truncated
+
+
 def test_bench_reports_the_launchers_cpu_per_message(tmp_path):
     from node.bench import run_bench
 
