@@ -54,11 +54,14 @@ def compose(robots: int, scenario: str = "scenarios/demo.toml", run_id: str = "d
 
 
 def _scalar(v: Any) -> str:
-    return json.dumps(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else str(v)
+    # ($ as $$: Compose reads ${VAR} and $VAR in any value as its environment's, and $$ as $)
+    return json.dumps(v).replace("$", "$$") if isinstance(v, str) else str(v).lower() if isinstance(v, bool) \
+        else str(v)
 
 
 def to_yaml(obj: Any, indent: int = 0) -> str:
-    """A small YAML emitter for the compose file's dicts, lists and scalars (strings JSON-quoted)."""
+    """A small YAML emitter for the compose file's dicts, lists and scalars (strings JSON-quoted,
+    and with ``$`` written ``$$``, which Compose reads as one ``$``)."""
     pad = "  " * indent
     lines: list[str] = []
     if isinstance(obj, dict):

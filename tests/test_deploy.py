@@ -63,3 +63,35 @@ def test_compose_file_validates_and_declares_what_the_generator_says(tmp_path):
     (tmp_path / "broker-configs").symlink_to(REPO / "broker-configs")
     shutil.copy(REPO / "Dockerfile", tmp_path / "Dockerfile")
     assert subprocess.run([COMPOSE, "-f", str(other), "config", "-q"], cwd=tmp_path, timeout=120).returncode == 0
+
+
+def _strings(obj):
+    if isinstance(obj, dict):
+        for v in obj.values():
+            yield from _strings(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from _strings(v)
+    elif isinstance(obj, str):
+        yield obj
+
+
+def test_a_dollar_in_a_value_is_written_so_compose_does_not_interpolate_it(tmp_path):
+    import re
+
+    import yaml
+
+    scenario = "my scen/$HOME/a-${USER}.toml"
+    text = deploy.compose_text(2, scenario)
+    values = list(_strings(yaml.safe_load(text)))
+    # Compose reads $VAR and ${VAR} in a value as its environment's and $$ as one $: no $ stands alone
+    assert not [v for v in values if re.search(r"\$(?!\$)", v.replace("$$", ""))], values
+    assert scenario in [v.replace("$$", "$") for v in values]
+    if COMPOSE is not None:  # and Compose itself leaves it as it was
+        (tmp_path / "docker-compose.yml").write_text(text)
+        (tmp_path / "broker-configs").symlink_to(REPO / "broker-configs")
+        shutil.copy(REPO / "Dockerfile", tmp_path / "Dockerfile")
+        out = subprocess.run([COMPOSE, "config"], capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                             env={"PATH": "/usr/bin:/bin", "HOME": "/HOME-OF-THE-HOST", "USER": "someone"})
+        assert out.returncode == 0, out.stderr
+        assert "HOME-OF-THE-HOST" not in out.stdout and "someone" not in out.stdout, out.stdout
