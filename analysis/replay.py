@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from node import radio
+from node.proc import CONNECT_TIMEOUT_S
 from node.radio import Rx, Tx
 from node.scenario import Scenario, ScenarioError, parse
 from node.wire import HORIZON_END, TX, Malformed, run_id_problem
@@ -230,18 +231,23 @@ def verify(path: str | Path, summary_path: str | Path | None = None, log: Log | 
         for tick in ticks:
             stats[(round_of(tick), node)]["tx"] += 1
     v.divergences, v.incomplete = rex.divergences, rex.incomplete
-    if not any(d is not None for d in rex.decoded):
+    anything = any(d is not None for d in rex.decoded)
+    if not anything:
         v.problems.append("nothing to verify: no message in the log is one of this run's robots' (air, rx, event "
                           "or result) that decodes")
+    ticks = [d.tick for m, d in zip(log.messages, rex.decoded) if m.topic == "air" and d is not None]
+    last = max(ticks, default=None)
+    upto = ("no robot's record" if last is None else
+            f"the robots' records up to tick {last:,}" + (f" (round {round_of(last)})" if synchronous else ""))
     if log.truncated and not log.damaged:
-        ticks = [d.tick for m, d in zip(log.messages, rex.decoded) if m.topic == "air" and d is not None]
-        last = max(ticks, default=None)
-        upto = ("no robot's record" if last is None else
-                f"the robots' records up to tick {last:,}" + (f" (round {round_of(last)})" if synchronous else ""))
         v.covered = f"{upto}, and the results of {len(results)} of {n} robots"
-        if not results:  # (a prefix of a run is consistent or not; it is not a run whose outcome was checked)
-            v.problems.append("the log ends early and holds no robot's result: " + (
-                f"{upto} were checked, not the run's outcome" if last is not None else "nothing of the run was checked"))
+    # (a part of a run is consistent or not; it is not a run whose outcome was checked)
+    if not results and anything and not log.damaged:
+        v.problems.append(("the log ends early and holds no robot's result: " if log.truncated else
+                           "the log holds no robot's result (the run was interrupted, or its recorder stopped, "
+                           "before any robot finished): ")
+                          + (f"{upto} were checked, not the run's outcome" if last is not None
+                             else "nothing of the run was checked"))
     v.reexecuted = {**rex.checked, "processes": rex.processes}
     if not synchronous:
         v.receptions = rex.checked["receptions"]
@@ -337,9 +343,12 @@ def _short(v, limit: int = 80) -> str:
 
 
 def publish(path: str | Path, connect: list[str], speed: float, run_id: str | None = None,
-            on_message: Callable[[int, int], None] | None = None) -> int:
+            on_message: Callable[[int, int], None] | None = None, connect_timeout_s: float = CONNECT_TIMEOUT_S,
+            on_open: Callable[[], None] | None = None) -> int:
     """Put a log's messages back on a Zenoh bus in virtual-time order, ``speed`` times real time
-    (0: as fast as possible). Keys as recorded: ``mrta/<run>/<topic>/<robot>``. Returns the count."""
+    (0: as fast as possible). Keys as recorded: ``mrta/<run>/<topic>/<robot>``. Opening the session
+    retries ``connect`` for up to ``connect_timeout_s``; ``on_open()`` is called just before (the
+    log read and found to be a run's). Returns the count."""
     import zenoh
 
     from node.transport.zenoh_bus import make_config, open_session
@@ -352,7 +361,10 @@ def publish(path: str | Path, connect: list[str], speed: float, run_id: str | No
         raise ValueError(f"{path}: run id {run!r} (the log's, or --run): expected {why}")
     msgs = sorted(log.messages, key=lambda m: m.log_time_ns)  # stable: file order within a time
     sent = 0
-    with open_session(make_config("client", connect=connect, connect_timeout_ms=30_000)) as session:
+    conf = make_config("client", connect=connect, connect_timeout_ms=int(connect_timeout_s * 1000))
+    if on_open:
+        on_open()
+    with open_session(conf) as session:
         pubs: dict[str, object] = {}
         start_wall = time.monotonic()
         first = msgs[0].log_time_ns if msgs else 0

@@ -174,3 +174,31 @@ def run_bench(scenario: Scenario, transports: list[str], repeat: int, out: Path)
                                                                "robot_threads", "machine_rise_mb")},
         })
     return rows
+
+
+# what ``mrta bench`` shows of a row of :func:`run_bench`: (label, key, format); medians over the runs
+FIGURES = (
+    ("active ticks/s", "active_ticks_per_s", "{:.0f}"),
+    ("robot-ticks on/s", "robot_ticks_per_s", "{:.0f}"),
+    ("whole run wall s", "wall_s", "{:.2f}"),
+    ("start-up s", "startup_s", "{:.2f}"),
+    ("virtual s", "virtual_s", "{:.2f}"),
+    ("wall per virtual s", "wall_per_virtual_s", "{:.3f}"),
+    ("messages per robot per active tick", "messages_per_robot_tick", "{:.2f}"),
+    ("robot MB resident", "robot_rss_mb", "{:.1f}"),
+    ("robot MB private", "robot_private_mb", "{:.1f}"),
+    ("machine MB in use (rise)", "machine_rise_mb", "{:.0f}"),
+    ("launcher+router CPU us per message", "launcher_cpu_us_per_message", "{:.1f}"),
+    ("robots' CPU us per robot-tick", "robot_cpu_us_per_robot_tick", "{:.0f}"),
+    ("launcher+router CPU us per robot-tick", "launcher_cpu_us_per_robot_tick", "{:.0f}"),
+    ("recorder CPU us per robot-tick", "recorder_cpu_us_per_robot_tick", "{:.0f}"),
+    ("robot CPU us per robot-tick on", "robot_cpu_us_per_on_tick", "{:.0f}"),
+    ("records per robot-tick on", "records_per_on_tick", "{:.2f}"),
+)
+
+
+def table_rows(rows: list[dict]) -> list[list[str]]:
+    """The figures of :func:`run_bench`'s rows as a table: one row per figure (its label, then
+    its value in each transport's row; "-" where a transport has none)."""
+    return [[label, *(fmt.format(r[key]) if r.get(key) is not None else "-" for r in rows)]
+            for label, key, fmt in FIGURES]

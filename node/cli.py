@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shlex
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -10,6 +12,7 @@ from typing import NoReturn, Optional
 
 import typer
 
+from . import proc
 from .errors import BusError, os_error_line
 from .scenario import Scenario, ScenarioError, load
 
@@ -42,10 +45,16 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
+# What main() says when Ctrl-C ends a command: typer 0.2x turns the KeyboardInterrupt into exit
+# code 130 before main() sees it, so the command's name and what it leaves behind are noted here.
+_INTERRUPTED = {"command": "mrta", "left": ""}
+
+
 @app.callback()
-def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                       help="Print the version and exit.")) -> None:
+def _main(ctx: typer.Context, version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                                            help="Print the version and exit.")) -> None:
     """Consensus-based multi-robot task allocation over an emulated synchronous-transmission radio."""
+    _INTERRUPTED.update(command=ctx.invoked_subcommand or "mrta", left="")
 
 REPO = Path(__file__).resolve().parent.parent
 DEMO = REPO / "scenarios" / "demo.toml"
@@ -74,9 +83,16 @@ def _scenario(path: Path, robots: Optional[int], seed: Optional[int], **more) ->
         _fail(str(e))
 
 
-def _run_folder(out: Path | None, name: str, force: bool) -> Path:
+# What a run writes into its folder (node/launcher.py): beside these, logs/ (one log per process)
+# and, with --secure, secure/ (node/secure.py's material)
+RUN_FILES = ("run.mcap", "summary.json", "scenario.toml")
+RUN_LOGS = re.compile(r"recorder\.log|robot-\d+(-rejoined)?\.log")
+
+
+def _run_folder(out: Path | None, name: str, force: bool, keep: Path | None = None) -> Path:
     """Where a run goes: a fresh folder by default; an explicit one only if it holds no run
-    (or with --force): a run is never replaced silently."""
+    (or with --force, which removes what the run there wrote, and nothing else; ``keep``: the
+    scenario file about to run, never removed): a run is never replaced silently."""
     if out is None:
         base = Path("out") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}".replace("/", "-")
         out, k = base, 1
@@ -89,8 +105,20 @@ def _run_folder(out: Path | None, name: str, force: bool) -> Path:
     held = [f for f in ("run.mcap", "summary.json") if (out / f).exists()]
     if held and not force:
         _fail(f"--out {out}: it already holds a run ({', '.join(held)}); give another --out, or --force to replace it")
-    for f in held:  # (--force: the old run goes first, so that none of it is left beside the new one)
-        (out / f).unlink()
+    if held:  # (--force: the old run goes first, so that none of it is left beside the new one)
+        from .secure import material_files
+
+        old = [out / f for f in RUN_FILES if (out / f).is_file()]
+        logs = out / "logs"
+        old += [f for f in logs.iterdir() if RUN_LOGS.fullmatch(f.name) and f.is_file()] if logs.is_dir() else []
+        old += material_files(out / "secure")
+        keep = keep.resolve() if keep is not None and keep.is_file() else None
+        for f in old:
+            if f.resolve() != keep:
+                f.unlink()
+        for folder in (logs, out / "secure"):  # (a folder that holds files of the user's own stays)
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
     return out
 
 
@@ -171,6 +199,11 @@ def run(
         _fail(f"--bound: expected seconds in 0..{MAX_BOUND_S:g} (0: none), got {bound_s}")
     sc = _scenario(scenario, robots, seed, strategy=strategy, tasks=tasks, pattern=pattern, protocol=protocol,
                    mobility=mobility)
+    given = {o: v for o, v in (("--tasks", tasks), ("--pattern", pattern)) if v is not None}
+    if given and sc.chaos.app != "alloc":  # (they would be dropped without a word)
+        _fail(f"{' '.join(f'{o} {v}' for o, v in given.items())} (with {scenario}): this scenario allocates no "
+              f"tasks (no allocation.strategy; it runs Chaos '{sc.chaos.app}'); give --strategy too (e.g. "
+              f"--strategy dbta), or leave {' and '.join(given)} out")
     if sc.protocol == "netflood" and sc.chaos.app == "alloc" and sc.allocation.kind == "aata":
         _fail("--protocol netflood: AATA over netflood is not built; use dbta or ibta")
     kills = _parse_kill(kill, sc.n, rounds=sc.chaos.rounds)
@@ -185,7 +218,8 @@ def run(
     except ValueError as e:
         _fail(str(e))
     fresh = out is None
-    out = _run_folder(out, sc.name, force)
+    out = _run_folder(out, sc.name, force, keep=Path(sc.source))
+    _INTERRUPTED["left"] = f"; the partial run is in {out}"
     console = Console(stderr=True)
     diameter = sc.hop_diameter()
     what = (f"{sc.allocation.strategy} on {sc.tasks.count} {sc.tasks.pattern} tasks, up to {sc.chaos.rounds} rounds"
@@ -258,23 +292,24 @@ def run(
         Console(stderr=True).print(
             "[yellow]warning[/]: messages not from this run's robots were on the bus and dropped: "
             + ", ".join(f"{sum(v.values())} {k}" for k, v in rejected.items()) + " (bus_rejects in summary.json)")
+    errors = []  # (every one said: one problem does not hide another)
     conflicts = sorted(int(k) for k in rejected.get("result (conflicting)", {}))
     if conflicts:
-        Console(stderr=True).print(
-            f"[red]error[/]: robots {conflicts} had two different well-formed results on the bus: someone else "
+        errors.append(
+            f"robots {conflicts} had two different well-formed results on the bus: someone else "
             "published under their keys, and the summary holds whichever came first. `mrta replay "
             f"{out / 'run.mcap'} --verify` re-executes the robots and names the forged ones; `--secure` runs keep "
             "anyone but robot k from publishing as robot k")
-        raise typer.Exit(1)
     if summary.get("recorder_exit_code") not in (0, None):
-        Console(stderr=True).print(f"error: the recorder ended with exit code {summary['recorder_exit_code']}: "
-                                   f"the log may be incomplete (see {out / 'logs' / 'recorder.log'})")
-        raise typer.Exit(1)
+        errors.append(f"the recorder ended with exit code {summary['recorder_exit_code']}: "
+                      f"the log may be incomplete (see {out / 'logs' / 'recorder.log'})")
     # a robot dead that no --kill asked for (or one that --restart brought back and that died again)
     asked = {k for k in kills if str(k) not in summary.get("restarted", {})}
     if unasked := sorted(set(summary["dead"]) - asked):
-        Console(stderr=True).print(f"[red]error[/]: robot(s) {unasked} died without being asked to "
-                                   f"(see {out / 'logs'})")
+        errors.append(f"robot(s) {unasked} died without being asked to (see {out / 'logs'})")
+    for e in errors:
+        Console(stderr=True).print(f"[red]error[/]: {e}")
+    if errors:
         raise typer.Exit(1)
 
 
@@ -286,8 +321,6 @@ def _process_command(name: str) -> None:
     """``mrta node``, ``record``, ``router``: typer commands built from the same option table as
     the launcher's fast argparse path (:data:`node.proc.OPTIONS`), so the two cannot drift."""
     import inspect
-
-    from . import proc
 
     types = {int: Optional[int], float: float, str: Optional[str], bool: bool, list: Optional[list[str]]}
     params, notes = [], {}
@@ -306,7 +339,7 @@ def _process_command(name: str) -> None:
         notes[o.dest] = types[o.kind]
 
     def command(**values) -> None:
-        raise typer.Exit(proc.run(proc.namespace(name, values)))
+        raise typer.Exit(proc.run(proc.namespace(name, values), by_hand=True))
 
     command.__signature__ = inspect.Signature(params)
     command.__annotations__ = notes
@@ -330,6 +363,9 @@ def replay(
     speed: float = typer.Option(1.0, "--speed", help="With --publish or --foxglove: times real time (0 = as fast as possible)."),
     connect: list[str] = typer.Option([], "--connect", help="With --publish: Zenoh endpoint(s)."),
     run_id: Optional[str] = typer.Option(None, "--run", help="With --publish: run id for the keys (default: the recorded one)."),
+    connect_timeout: float = typer.Option(proc.CONNECT_TIMEOUT.default, "--connect-timeout",
+                                          help=f"With --publish: {proc.CONNECT_TIMEOUT.help[0].lower()}"
+                                               f"{proc.CONNECT_TIMEOUT.help[1:]}"),
 ) -> None:
     """Verify a run log against the physics, or replay it on a Zenoh bus."""
     from rich.console import Console
@@ -389,8 +425,11 @@ def replay(
             _fail("--publish: give the bus to publish on with --connect tcp/HOST:PORT")
         if run_id is not None and (why := run_id_problem(run_id)):
             _fail(f"--run {run_id!r}: expected {why}")
+        if (why := proc.out_of_range(proc.CONNECT_TIMEOUT, connect_timeout)):
+            _fail(why)
         try:
-            n = replay_mod.publish(log_file, connect, speed, run_id)
+            n = replay_mod.publish(log_file, connect, speed, run_id, connect_timeout_s=connect_timeout,
+                                   on_open=lambda: proc.say_if_waiting("replay", connect, connect_timeout))
         except (BusError, ValueError) as e:
             _fail(str(e))
         console.print(f"published {n} messages")
@@ -443,7 +482,8 @@ def compose(
 
 @app.command()
 def bound(
-    scenario: Path = typer.Argument(..., help="Scenario TOML with an allocation strategy."),
+    scenario: Path = typer.Argument(..., help="Scenario TOML with tasks (or give --tasks); its allocation "
+                                    "strategy, if any, plays no part: the bound is of the tasks and the robots."),
     robots: Optional[int] = typer.Option(None, "--robots", help="Override robots.count."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Override scenario.seed."),
     tasks: Optional[int] = typer.Option(None, "--tasks", help="Override tasks.count."),
@@ -457,8 +497,8 @@ def bound(
     from analysis.bound import of_scenario
 
     sc = _scenario(scenario, robots, seed, tasks=tasks, pattern=pattern)
-    if sc.chaos.app != "alloc" or not sc.task_list():
-        _fail(f"{scenario}: no tasks to allocate (give an allocation strategy and --tasks)")
+    if not sc.task_list():
+        _fail(f"{scenario}: no tasks to allocate (its [tasks] makes none): give --tasks N")
     if not 0 < time_limit <= MAX_BOUND_S:  # (nan fails too)
         _fail(f"--time-limit: expected seconds > 0 and <= {MAX_BOUND_S:g}, got {time_limit}")
     b = of_scenario(sc, time_limit)
@@ -481,7 +521,7 @@ def secure_config_cmd(
     force: bool = typer.Option(False, "--force", help="Replace the passwords and certificates of an existing folder."),
 ) -> None:
     """Write a secured deployment: TLS certificates, a random password per robot, router and client configs."""
-    from .secure import write_material
+    from .secure import material_files, write_material
 
     if not 1 <= robots <= 4096:
         _fail(f"--robots: expected an integer in 1..4096 (robots.count's range), got {robots}")
@@ -495,15 +535,15 @@ def secure_config_cmd(
     host_part, _, port = addr.rpartition(":")
     if proto != "tls" or not host_part or not port.isdigit() or not 1 <= int(port) <= 65535:
         _fail(f"--listen: expected a tls/HOST:PORT endpoint (port 1..65535), got {listen!r}")
-    if force:  # (the old run's client configs of robots beyond --robots would keep stale passwords)
-        for old in out_dir.glob("robot*.json5"):
-            if old.stem.removeprefix("robot").isdigit() and int(old.stem.removeprefix("robot")) >= robots:
-                old.unlink()
+    if force:  # (the old client configs of robots beyond --robots would keep stale passwords)
+        for old in material_files(out_dir):
+            old.unlink()
     m = write_material(out_dir, robots, hosts=host or ["localhost", "127.0.0.1", "router"], listen=listen)
     typer.echo(f"wrote {m.folder}: router.json5, users.txt, ca.pem, router-cert.pem, router-key.pem and a client "
                f"config per user ({robots} robots + recorder)\n"
-               f"router:  mrta router --config {m.router_config}\n"
-               f"robot k: mrta node SCENARIO --id K --connect tls/HOST:{port} --config {m.folder}/robotK.json5")
+               f"router:  mrta router --config {shlex.quote(str(m.router_config))}\n"
+               f"robot k: mrta node SCENARIO --id K --connect tls/HOST:{port} --config "
+               f"{shlex.quote(str(m.client_config('robotK')))}")
 
 
 @app.command()
@@ -684,7 +724,7 @@ def bench(
                         f"(all: {', '.join(f'{v.seconds:.3f}' for v in runs)} s); ok={best.ok}")
         return
 
-    from .bench import run_bench
+    from .bench import run_bench, table_rows
 
     sc = _scenario(scenario, robots, None, mobility=mobility, strategy=strategy)
     if realtime:
@@ -702,28 +742,12 @@ def bench(
         return
     rows = run_bench(sc, transports=transport, repeat=repeat, out=out)
     table = Table(title=f"mrta bench: {sc.name}, {sc.n} robots, {sc.chaos.rounds} rounds, {repeat} runs each")
-    for h in ["transport", "active ticks/s (median)", "robot-ticks on/s (median)", "whole run wall s (median)",
-              "start-up s (median)",
-              "virtual s", "wall per virtual s", "messages per robot per active tick",
-              "robot MB: resident / private (median)", "machine MB in use (rise)",
-              "launcher+router CPU us per message",
-              "CPU us per robot-tick: robots / launcher+router / recorder",
-              "robot CPU us per robot-tick on (records)"]:
-        table.add_column(h, justify="right")
+    # (one row per figure, a column per transport: 13 columns of figures did not fit 80 columns)
+    table.add_column("figure (median of the runs)")
     for r in rows:
-        table.add_row(r["transport"], f"{r['active_ticks_per_s']:.0f}",
-                      f"{r['robot_ticks_per_s']:.0f}" if r["robot_ticks_per_s"] is not None else "-", f"{r['wall_s']:.2f}",
-                      f"{r['startup_s']:.2f}" if r["startup_s"] is not None else "-",
-                      f"{r['virtual_s']:.2f}", f"{r['wall_per_virtual_s']:.3f}",
-                      f"{r['messages_per_robot_tick']:.2f}" if r["messages_per_robot_tick"] is not None else "-",
-                      f"{r['robot_rss_mb']:.1f} / {r['robot_private_mb']:.1f}" if r["robot_rss_mb"] is not None else "-",
-                      f"{r['machine_rise_mb']:.0f}" if r["machine_rise_mb"] is not None else "-",
-                      f"{r['launcher_cpu_us_per_message']:.1f}" if r["launcher_cpu_us_per_message"] is not None else "-",
-                      " / ".join(f"{r[k]:.0f}" if r[k] is not None else "-" for k in (
-                          "robot_cpu_us_per_robot_tick", "launcher_cpu_us_per_robot_tick",
-                          "recorder_cpu_us_per_robot_tick")),
-                      f"{r['robot_cpu_us_per_on_tick']:.0f} ({r['records_per_on_tick']:.2f})"
-                      if r["robot_cpu_us_per_on_tick"] is not None else "-")
+        table.add_column(r["transport"], justify="right")
+    for row in table_rows(rows):
+        table.add_row(*row)
     Console().print(table)
     if as_json:
         print(json.dumps(rows, indent=2))
@@ -746,12 +770,13 @@ def main() -> None:
         where = f"{e.ctx.command_path}: " if getattr(e, "ctx", None) is not None else ""
         typer.echo(f"error: {where}{e.format_message() or 'give a command'} (see -h)", err=True)
         sys.exit(2)
-    except (typer.Abort, KeyboardInterrupt):
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+    except (typer.Abort, KeyboardInterrupt):  # (outside a command: typer returns 130 for one inside)
+        code = 130
     except OSError as e:  # a file or folder that cannot be read or written (what the user named, mostly)
         typer.echo(os_error_line(e), err=True)
         sys.exit(1)
+    if code == 130:  # Ctrl-C: one line (the command's own name, and where what it did is)
+        typer.echo(f"{_INTERRUPTED['command']}: interrupted{_INTERRUPTED['left']}", err=True)
     sys.exit(code if isinstance(code, int) else 0)
 
 

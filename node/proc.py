@@ -20,6 +20,7 @@ from .errors import BusError
 from .scenario import ScenarioError, load
 
 COMMANDS = ("node", "record", "router")
+CONNECT_TIMEOUT_S = 60.0  # how long opening a session retries the router's endpoints (--connect-timeout)
 
 
 class Opt(NamedTuple):
@@ -56,9 +57,10 @@ COMMON = (
     Opt("--config", "config", str, None, "Zenoh JSON5 config file (see broker-configs/; a secured run's "
         "<user>.json5 carries the login and CA)."),
     Opt("--mode", "mode", str, "client", "Zenoh session mode.", choices=("client", "peer")),
-    Opt("--connect-timeout", "connect_timeout", float, 60.0,
+    Opt("--connect-timeout", "connect_timeout", float, CONNECT_TIMEOUT_S,
         "Seconds to keep retrying the endpoints when the router is not up yet."),
 )
+CONNECT_TIMEOUT = next(o for o in COMMON if o.dest == "connect_timeout")  # (mrta replay --publish has it too)
 # the options that change the scenario: Scenario.with_overrides' parameters, by the same names
 OVERRIDES = ("robots", "seed", "strategy", "tasks", "pattern", "protocol", "mobility", "range_m", "watch_every_rounds")
 
@@ -132,20 +134,44 @@ def main(argv: list[str]) -> int:
     return run(parser().parse_args(argv))
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, by_hand: bool = False) -> int:
+    """``by_hand``: started from the ``mrta`` app (a person, a compose service), which says
+    when the process waits for its router, and says Ctrl-C itself (as for every command)."""
     try:
-        return _run(args)
+        return _run(args, by_hand)
     except BusError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback
+        if by_hand:
+            raise
         print(f"{args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def say_if_waiting(who: str, connect: list[str], timeout_s: float) -> None:
+    """One line on stderr when no router answers yet at any of ``connect``: opening the session
+    then retries them for up to ``timeout_s`` (--connect-timeout), which would otherwise be
+    silence. Only TCP and TLS endpoints can be asked; with any other, nothing is said."""
+    from .transport.zenoh_bus import _reachable
+
+    if connect and all(e.startswith(("tcp/", "tls/")) for e in connect) and not any(map(_reachable, connect)):
+        print(f"{who}: waiting up to {timeout_s:g} s for a router at {', '.join(connect)} (--connect-timeout)",
+              file=sys.stderr, flush=True)
 
 
 # the options' ranges (finite; nan fails too): seconds, metres
 LIMITS = {"connect_timeout": (3600.0, "seconds"), "start_timeout": (86_400.0, "seconds"),
           "stall_timeout": (86_400.0, "seconds"), "arrive_m": (1e6, "metres")}
+
+
+def out_of_range(o: Opt, v) -> str | None:
+    """What is wrong with ``v`` for option ``o`` by :data:`LIMITS`, or None."""
+    if o.dest in LIMITS:
+        hi, unit = LIMITS[o.dest]
+        if not 0 < v <= hi:
+            return f"{o.flag}: expected {unit} > 0 and <= {hi:g}, got {v}"
+    return None
 
 
 def bad_option(args: argparse.Namespace) -> str | None:
@@ -157,10 +183,8 @@ def bad_option(args: argparse.Namespace) -> str | None:
             continue
         if o.choices and v not in o.choices:
             return f"{o.flag}: expected one of {', '.join(o.choices)}, got {v!r}"
-        if o.dest in LIMITS:
-            hi, unit = LIMITS[o.dest]
-            if not 0 < v <= hi:
-                return f"{o.flag}: expected {unit} > 0 and <= {hi:g}, got {v}"
+        if (why := out_of_range(o, v)):
+            return why
     if args.command != "router" and (args.user is None) != (args.password is None):
         given, missing = ("--user", "--password") if args.password is None else ("--password", "--user")
         return (f"{given} without {missing}: give both (or $MRTA_USER and $MRTA_PASSWORD), or neither and a "
@@ -168,7 +192,7 @@ def bad_option(args: argparse.Namespace) -> str | None:
     return None
 
 
-def _run(args) -> int:
+def _run(args, by_hand: bool = False) -> int:
     why = bad_option(args)
     if why is not None:
         print(f"error: {why}", file=sys.stderr)
@@ -203,30 +227,30 @@ def _run(args) -> int:
     if (why := run_id_problem(run_id)):
         print(f"error: --run {run_id!r}: expected {why}", file=sys.stderr)
         return 2
-    if args.command == "node":
-        if not 0 <= args.id < sc.n:
-            print(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {args.id}", file=sys.stderr)
-            return 2
-        logging.basicConfig(level=logging.INFO, format=f"robot {args.id}: %(levelname)s %(message)s")
-        return run_robot(sc, args.id, run_id, make_config(args.mode, connect=args.connect, file=args.config,
-                                   connect_timeout_ms=int(args.connect_timeout * 1000),
-                                   user=args.user, password=args.password),
-                         start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout,
-                         realtime=args.realtime, arrive_m=args.arrive_m, rejoin=args.rejoin)
-    logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
-    out = Path(args.out)
-    if out.exists() and not out.is_file():
-        print(f"error: --out {out}: expected an MCAP file to write, and that is not a file", file=sys.stderr)
+    if args.command == "node" and not 0 <= args.id < sc.n:
+        print(f"error: --id: expected a robot id in 0..{sc.n - 1}, got {args.id}", file=sys.stderr)
         return 2
+    if args.command == "record":
+        out = Path(args.out)
+        if out.exists() and not out.is_file():
+            print(f"error: --out {out}: expected an MCAP file to write, and that is not a file", file=sys.stderr)
+            return 2
+    conf = make_config(args.mode, connect=args.connect, file=args.config,
+                       connect_timeout_ms=int(args.connect_timeout * 1000), user=args.user, password=args.password)
+    if by_hand:
+        say_if_waiting(args.command, args.connect, args.connect_timeout)
+    if args.command == "node":
+        logging.basicConfig(level=logging.INFO, format=f"robot {args.id}: %(levelname)s %(message)s")
+        return run_robot(sc, args.id, run_id, conf, start_timeout_s=args.start_timeout,
+                         stall_timeout_s=args.stall_timeout, realtime=args.realtime, arrive_m=args.arrive_m,
+                         rejoin=args.rejoin)
+    logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
     if out.exists():  # a log is never replaced silently: the one there is kept beside, renamed
         kept = next(out.with_name(f"{out.name}.{k}") for k in range(1, 1 << 30) if not out.with_name(f"{out.name}.{k}").exists())
         out.rename(kept)
         logging.warning("--out %s existed: kept as %s", out, kept)
     out.parent.mkdir(parents=True, exist_ok=True)
-    return run_recorder(sc, run_id, make_config(args.mode, connect=args.connect, file=args.config,
-                                   connect_timeout_ms=int(args.connect_timeout * 1000),
-                                   user=args.user, password=args.password), args.out,
-                        {"transport": "zenoh", **({"realtime": "true"} if args.realtime else {})})
+    return run_recorder(sc, run_id, conf, args.out, {"transport": "zenoh", **({"realtime": "true"} if args.realtime else {})})
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import datetime
 import ipaddress
 import json
 import os
+import re
 import secrets
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,6 +125,16 @@ def write_material(folder: str | Path, robots: int, hosts: list[str] | None = No
                                                  "verify_name_on_connect": True}}}}
         _write(folder / f"{u}.json5", json.dumps(client, indent=2) + "\n", secret=True)
     return Material(folder, passwords)
+
+
+def material_files(folder: str | Path) -> list[Path]:
+    """The files :func:`write_material` writes that are in ``folder`` (no other file there)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    named = re.compile(r"ca\.pem|router-cert\.pem|router-key\.pem|users\.txt|router\.json5|recorder\.json5"
+                       r"|robot\d+\.json5")
+    return sorted(f for f in folder.iterdir() if named.fullmatch(f.name) and f.is_file())
 
 
 def tls_endpoint(endpoint: str) -> str:

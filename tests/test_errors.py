@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import socket
 import subprocess
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -96,6 +97,27 @@ def test_a_robot_that_dies_unasked_fails_the_run_beside_a_kill(tmp_path, monkeyp
     assert res.exit_code == 1 and "robot(s) [5] died without being asked to" in res.output, res.output
     monkeypatch.setattr(launcher, "launch", real)
     assert CliRunner().invoke(app, args + ["--out", str(tmp_path / "b")]).exit_code == 0
+
+
+def test_a_recorder_that_failed_does_not_hide_a_robot_that_died_unasked(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from node import launcher
+    from node.cli import app
+
+    real = launcher.launch
+
+    def launch(sc, opts):
+        s = real(sc, opts)
+        s["dead"], s["recorder_exit_code"] = [5], 6  # (as if robot 5 had died, and the recorder with code 6)
+        return s
+
+    monkeypatch.setattr(launcher, "launch", launch)
+    res = CliRunner().invoke(app, ["run", "scenarios/line.toml", "--transport", "inproc", "--quiet", "--out",
+                                   str(tmp_path / "a")])
+    text = " ".join(res.output.split())  # (rich wraps lines)
+    assert res.exit_code == 1 and "the recorder ended with exit code 6" in text, res.output
+    assert "robot(s) [5] died without being asked to" in text, res.output
 
 
 def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
@@ -289,6 +311,9 @@ def test_process_commands_have_the_apps_help_style_and_the_launchers_fast_path_t
     (["run", "scenarios/line.toml", "--kill", "1@1", "--kill", "1@2"], "--kill: robot 1 given twice"),
     (["run", "scenarios/paper-static.toml", "--tasks", "0", "--transport", "inproc"], "--tasks 0 (with "),
     (["run", "scenarios/line.toml", "--seed", "-1"], "--seed: scenario.seed: expected an integer >= 0"),
+    # (a scenario without an allocation strategy has no tasks for --tasks to count: it was ignored)
+    (["run", "scenarios/demo.toml", "--tasks", "10"], "--tasks 10 (with scenarios/demo.toml): this scenario "
+                                                      "allocates no tasks"),
     (["bound", "scenarios/paper-static.toml", "--time-limit", "nan"], "--time-limit: expected seconds > 0"),
     (["report", "scenarios/line.toml", "-o", "/dev/null"], "expected a file to write"),
 ])
@@ -390,3 +415,118 @@ def test_the_study_scripts_refuse_bad_options_in_one_line(study, args, says):
                        cwd=REPO)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr[-800:]
     assert says in p.stderr.strip().splitlines()[-1], p.stderr[-800:]
+
+
+def test_force_removes_all_of_the_old_run_and_nothing_of_the_users(tmp_path):
+    from typer.testing import CliRunner
+
+    from node.cli import app
+    from node.secure import write_material
+
+    out = tmp_path / "run"
+    # an earlier (zenoh, --secure, 10-robot) run's folder, and files of the user's own in it
+    ours = ["run.mcap", "summary.json", "scenario.toml", "logs/recorder.log", "logs/robot-9.log",
+            "logs/robot-3-rejoined.log"]
+    for f in ours:
+        (out / f).parent.mkdir(parents=True, exist_ok=True)
+        (out / f).write_text("old run\n")
+    write_material(out / "secure", 10)
+    mine = ["notes.txt", "report.html", "logs/mine.txt", "secure/README"]
+    for f in mine:
+        (out / f).write_text("mine\n")
+    res = CliRunner().invoke(app, ["run", "scenarios/line.toml", "--transport", "inproc", "--quiet", "--out", str(out),
+                                   "--force"])
+    assert res.exit_code == 0, res.output
+    left = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert left == sorted(["run.mcap", "summary.json", *mine]), left  # (inproc writes no scenario.toml, no logs)
+    assert "old run" not in (out / "summary.json").read_text()
+    # the folders a run writes go when nothing of the user's is in them
+    for f in mine[2:]:
+        (out / f).unlink()
+    res = CliRunner().invoke(app, ["run", "scenarios/line.toml", "--transport", "inproc", "--quiet", "--out", str(out),
+                                   "--force"])
+    assert res.exit_code == 0 and not (out / "logs").exists() and not (out / "secure").exists(), res.output
+    # the scenario being run is never removed, even where a run writes its copy
+    (out / "scenario.toml").write_text(Path("scenarios/line.toml").read_text())
+    res = CliRunner().invoke(app, ["run", str(out / "scenario.toml"), "--transport", "inproc", "--quiet", "--out",
+                                   str(out), "--force"])
+    assert res.exit_code == 0 and (out / "scenario.toml").is_file(), res.output
+
+
+def test_bound_needs_tasks_not_an_allocation_strategy():
+    from typer.testing import CliRunner
+
+    from node.cli import app
+
+    res = CliRunner().invoke(app, ["bound", "scenarios/demo.toml", "--tasks", "3", "--time-limit", "0.5", "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["tasks"] == 3, res.output
+    res = CliRunner().invoke(app, ["bound", "scenarios/demo.toml"])
+    assert res.exit_code == 2 and "give --tasks N" in res.output and "strategy" not in res.output, res.output
+
+
+def test_a_process_waiting_for_its_router_says_so_and_replay_takes_connect_timeout(tmp_path):
+    from node.launcher import RunOptions, launch
+    from node.scenario import load
+
+    port = free_port()
+    p = run_mrta("node", "--id", "0", "scenarios/line.toml", "--connect", f"tcp/127.0.0.1:{port}",
+                 "--connect-timeout", "1")
+    lines = p.stderr.strip().splitlines()
+    assert lines[0] == f"node: waiting up to 1 s for a router at tcp/127.0.0.1:{port} (--connect-timeout)", p.stderr
+    _one_line_error(p, f"no router answers at tcp/127.0.0.1:{port}")
+    launch(load("scenarios/line.toml"), RunOptions(out=tmp_path, transport="inproc"))
+    p = run_mrta("replay", str(tmp_path / "run.mcap"), "--publish", "--connect", f"tcp/127.0.0.1:{port}",
+                 "--connect-timeout", "1")
+    assert p.stderr.startswith(f"replay: waiting up to 1 s for a router at tcp/127.0.0.1:{port}"), p.stderr
+    _one_line_error(p, "check the address and --connect-timeout")
+    _one_line_error(run_mrta("replay", str(tmp_path / "run.mcap"), "--publish", "--connect", f"tcp/127.0.0.1:{port}",
+                             "--connect-timeout", "0"), "--connect-timeout: expected seconds > 0")
+
+
+@pytest.mark.usefixtures("sigint_handled")
+def test_ctrl_c_on_a_command_of_the_app_is_one_line_naming_the_partial_run(tmp_path):
+    import os
+    import signal
+    import time
+
+    long = tmp_path / "long.toml"  # (a run of hours: it is interrupted long before its end)
+    long.write_text(Path("scenarios/line.toml").read_text().replace("rounds = 2", "rounds = 100000"))
+    out = tmp_path / "run"
+    p = subprocess.Popen(mrta_argv(["mrta", "run", str(long), "--transport", "inproc", "--quiet", "--out", str(out)]),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "run.mcap").exists():  # (the run is going once its log is open)
+            assert p.poll() is None and time.monotonic() < deadline, p.communicate()
+            time.sleep(0.05)
+        os.killpg(p.pid, signal.SIGINT)  # (what Ctrl-C does: the whole foreground group)
+        _out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert p.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == f"run: interrupted; the partial run is in {out}", err
+
+
+def test_the_bench_table_reads_whole_at_80_columns(monkeypatch):
+    from typer.testing import CliRunner
+
+    from node import bench
+    from node.cli import app
+
+    row = {"transport": "zenoh", **dict.fromkeys((  # (what run_bench's rows hold)
+        "runs", "active_ticks", "active_ticks_per_s", "robot_ticks_per_s", "wall_s", "startup_s", "virtual_s",
+        "wall_per_virtual_s", "messages_per_robot_tick", "launcher_cpu_s", "launcher_cpu_us_per_message",
+        "robot_cpu_us_per_robot_tick", "launcher_cpu_us_per_robot_tick", "recorder_cpu_us_per_robot_tick",
+        "robot_cpu_us_per_on_tick", "records_per_on_tick", "robot_rss_mb", "robot_pss_mb", "robot_private_mb",
+        "robot_threads", "machine_rise_mb"), 123.456)}
+    monkeypatch.setattr(bench, "run_bench", lambda sc, **kw: [row, {**row, "transport": "inproc",
+                                                                    "robot_rss_mb": None}])
+    res = CliRunner().invoke(app, ["bench", "scenarios/line.toml", "--repeat", "1"], env={"COLUMNS": "80"})
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    assert max(map(len, lines)) <= 80 and "…" not in res.output, res.output
+    for label, _key, _fmt in bench.FIGURES:  # every figure named whole, on one line
+        assert any(label in ln for ln in lines), (label, res.output)
+    assert any("zenoh" in ln and "inproc" in ln for ln in lines), res.output

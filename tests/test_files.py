@@ -489,3 +489,21 @@ def test_figures_use_the_first_row_of_a_cell_and_say_so(tmp_path, table):
     rows = sweep.read(path, notes)
     assert len(rows) == 2 and 99999 not in [r["makespan_s"] for r in rows]
     assert any("of a cell read before (line 4)" in n for n in notes), notes
+
+
+def test_a_whole_log_that_holds_no_robots_result_does_not_verify(good, tmp_path):
+    # what an interrupted run leaves: its recorder closed the log (footer and all) before any
+    # robot finished; its records are consistent, and the run's outcome was never checked
+    import itertools
+
+    n, k = len(Log.read(good).messages), itertools.count()  # the first tenth, in the recorder's order
+    early = _copy(good, tmp_path / "early.mcap", keep=lambda m: next(k) < n // 10)
+    assert Log.read(early).truncated is None and not any(m.topic == "result" for m in Log.read(early).messages)
+    v = replay.verify(early, summary_path=None)
+    assert v.mismatches == [] and v.divergences == [] and not v.ok, [str(d) for d in v.divergences[:3]]
+    res = _cli("replay", early, "--verify")
+    text = " ".join(res.output.split())  # (rich wraps lines)
+    assert res.exit_code == 1 and text.count("problem:") == 1, res.output
+    said = text.split("problem: ")[1].split(" messages, ")[0]
+    assert "holds no robot's result" in said and "interrupted" in said and "up to tick" in said, said
+    assert replay.verify(good).ok  # (a whole run's log still verifies)

@@ -251,3 +251,20 @@ def test_a_login_or_ca_of_another_folder_gets_a_one_line_error_naming_both(mater
         open_session(make_config("client", connect=[ep], connect_timeout_ms=2000, file=other.client_config("robot0")))
     msg = str(e.value)
     assert "\n" not in msg and "refused the session" in msg and "root_ca_certificate" in msg, msg
+
+
+def test_the_command_lines_secure_config_prints_can_be_pasted_into_a_shell(tmp_path):
+    import shlex
+
+    from typer.testing import CliRunner
+
+    from node.cli import app
+
+    folder = tmp_path / "odd dir" / "it's $here"
+    res = CliRunner().invoke(app, ["secure-config", "--robots", "2", "-o", str(folder)])
+    assert res.exit_code == 0, res.output
+    lines = dict(ln.split(":", 1) for ln in res.output.splitlines() if ln.startswith(("router:", "robot k:")))
+    assert shlex.split(lines["router"]) == ["mrta", "router", "--config", str(folder / "router.json5")]
+    robot = shlex.split(lines["robot k"])
+    assert robot[robot.index("--config") + 1] == str(folder / "robotK.json5"), robot
+    assert (folder / "robot1.json5").is_file()
