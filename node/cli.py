@@ -307,6 +307,14 @@ def run(
     asked = {k for k in kills if str(k) not in summary.get("restarted", {})}
     if unasked := sorted(set(summary["dead"]) - asked):
         errors.append(f"robot(s) {unasked} died without being asked to (see {out / 'logs'})")
+    # a robot that gave up (with its result sent): 4 nothing heard for --stall-timeout, 5 no pose
+    # for as long (--realtime without a driver), 6 its launcher or router gone (node.transport.zenoh_bus)
+    gave_up = {int(k): c for k, c in (summary.get("exit_codes") or {}).items()
+               if c not in (0, None) and int(k) not in asked and int(k) not in unasked}
+    if gave_up:
+        errors.append("robot(s) " + ", ".join(f"{k} (exit code {c})" for k, c in sorted(gave_up.items()))
+                      + f" gave up before the run's end (4: nothing heard for the stall timeout; 5: no pose for "
+                      f"as long, --realtime without a pose driver; see {out / 'logs'})")
     for e in errors:
         Console(stderr=True).print(f"[red]error[/]: {e}")
     if errors:

@@ -132,13 +132,15 @@ def secure_config(robots: int, dictionary_file: str) -> dict:
     Robot k (user ``robot<k>``) may publish only under its own keys (air, rx, event, result,
     plan, cmd and pose of <k>: a car's driver logs in as its robot), subscribe to the air
     topics, the plans (moving radios), the events (a rejoining robot's grants) and its own ack,
-    pose and cmd (its driver), and hold only its own liveliness token; the ``recorder`` user
+    pose and cmd (its driver), and hold only its own liveliness tokens (``alive/robot/<k>`` and
+    its claim, ``claim/<k>/...``: see node.transport.zenoh_bus); the ``recorder`` user
     may subscribe to everything and publish acks. Nobody else may publish: there is no other
     user, and whatever no rule allows is denied. :mod:`node.secure` adds TLS and the passwords."""
     p = "mrta/*"
     rules = [
         _rule("robots-in-listen", "ingress", ["declare_subscriber"], [f"{p}/air/*", f"{p}/plan/*", f"{p}/event/*"]),
-        _rule("robots-in-alive", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [f"{p}/alive/**"]),
+        _rule("robots-in-alive", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+              [f"{p}/alive/**", f"{p}/claim/**"]),
         _rule("all-out-data", "egress", ["put", "declare_subscriber"], ["mrta/**"]),
         _rule("all-out-alive", "egress", ["liveliness_token", "declare_liveliness_subscriber"], ["mrta/**"]),
         # records lost before a subscription had propagated are fetched from the sender's history
@@ -158,7 +160,8 @@ def secure_config(robots: int, dictionary_file: str) -> dict:
     for k in range(robots):
         rules.append(_rule(f"robot{k}-own", "ingress", ["put"],
                            [f"{p}/{t}/{k}" for t in ("air", "rx", "event", "result", "plan", "cmd", "pose")]))
-        rules.append(_rule(f"robot{k}-token", "ingress", ["liveliness_token"], [f"{p}/alive/robot/{k}"]))
+        rules.append(_rule(f"robot{k}-token", "ingress", ["liveliness_token"],
+                           [f"{p}/alive/robot/{k}", f"{p}/claim/{k}/**"]))
         rules.append(_rule(f"robot{k}-own-subs", "ingress", ["declare_subscriber"], [f"{p}/ack/{k}", f"{p}/pose/{k}", f"{p}/cmd/{k}"]))
         rules.append(_rule(f"robot{k}-history", "ingress", ["declare_queryable", "reply"], [f"{p}/history/{k}"]))
         subjects.append({"id": f"robot{k}", "usernames": [f"robot{k}"]})

@@ -245,12 +245,17 @@ def _run(args, by_hand: bool = False) -> int:
                          stall_timeout_s=args.stall_timeout, realtime=args.realtime, arrive_m=args.arrive_m,
                          rejoin=args.rejoin)
     logging.basicConfig(level=logging.INFO, format="recorder: %(levelname)s %(message)s")
-    if out.exists():  # a log is never replaced silently: the one there is kept beside, renamed
-        kept = next(out.with_name(f"{out.name}.{k}") for k in range(1, 1 << 30) if not out.with_name(f"{out.name}.{k}").exists())
-        out.rename(kept)
-        logging.warning("--out %s existed: kept as %s", out, kept)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return run_recorder(sc, run_id, conf, args.out, {"transport": "zenoh", **({"realtime": "true"} if args.realtime else {})})
+
+    def keep_old() -> None:  # (once connected: see run_recorder)
+        if out.exists():  # a log is never replaced silently: the one there is kept beside, renamed
+            kept = next(out.with_name(f"{out.name}.{k}") for k in range(1, 1 << 30)
+                        if not out.with_name(f"{out.name}.{k}").exists())
+            out.rename(kept)
+            logging.warning("--out %s existed: kept as %s", out, kept)
+        out.parent.mkdir(parents=True, exist_ok=True)
+
+    return run_recorder(sc, run_id, conf, args.out, {"transport": "zenoh", **({"realtime": "true"} if args.realtime else {})},
+                        prepare=keep_old)
 
 
 if __name__ == "__main__":

@@ -120,6 +120,30 @@ def test_a_recorder_that_failed_does_not_hide_a_robot_that_died_unasked(tmp_path
     assert "robot(s) [5] died without being asked to" in text, res.output
 
 
+def test_a_robot_that_gave_up_fails_the_run(tmp_path, monkeypatch):
+    # `mrta run --realtime` with tasks and no pose driver: every robot gave up (exit code 5,
+    # its result sent, its tasks lost) and the run exited 0 (found by a tester: 127 s of wall
+    # clock, so the summary's exit codes are set here as that run's were)
+    from typer.testing import CliRunner
+
+    from node import launcher
+    from node.cli import app
+
+    real = launcher.launch
+
+    def launch(sc, opts):
+        s = real(sc, opts)
+        s["exit_codes"] = {str(k): 5 if k in (1, 2) else 0 for k in range(sc.n)}
+        return s
+
+    monkeypatch.setattr(launcher, "launch", launch)
+    res = CliRunner().invoke(app, ["run", "scenarios/line.toml", "--transport", "inproc", "--quiet", "--out",
+                                   str(tmp_path / "a"), "--kill", "3@1"])
+    text = " ".join(res.output.split())
+    assert res.exit_code == 1 and "robot(s) 1 (exit code 5), 2 (exit code 5) gave up" in text, res.output
+    assert "died without being asked" not in text  # (robot 3 was asked to)
+
+
 def test_runs_never_replace_a_run_silently(tmp_path, monkeypatch):
     from pathlib import Path
 
@@ -387,12 +411,32 @@ def test_process_commands_and_their_configs_refuse_bad_values_in_one_line(args, 
 
 
 def test_a_recorder_never_writes_over_a_log(tmp_path):
+    # (once it is connected: see the test after the next)
+    import signal
+
+    from .hosts import start, wait_all
+
     log = tmp_path / "run.mcap"
     log.write_bytes(b"an earlier run's log")
-    p = run_mrta("record", "scenarios/line.toml", "--connect", f"tcp/127.0.0.1:{free_port()}", "--connect-timeout", "1",
-                 "--out", str(log))
-    assert p.returncode == 2  # (no router there)
-    assert (tmp_path / "run.mcap.1").read_bytes() == b"an earlier run's log" and "kept as" in p.stderr
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start(mrta_argv(["mrta", "router", "--listen", endpoint]), log=tmp_path / "router.log")
+    rec = subprocess.Popen(mrta_argv(["mrta", "record", "scenarios/line.toml", "--connect", endpoint, "--run", "r",
+                                      "--out", str(log)]), stderr=subprocess.PIPE, text=True)
+    try:
+        said = rec.stderr.readline()
+        while said and "kept as" not in said:  # (it waits for robots that never come)
+            said = rec.stderr.readline()
+        rec.send_signal(signal.SIGTERM)
+        assert rec.wait(60) == 0
+    finally:
+        for p in (rec, router):
+            if p.poll() is None:
+                p.kill()
+        router.terminate()
+        wait_all([router], 30)
+    assert f"kept as {log}.1" in said
+    assert (tmp_path / "run.mcap.1").read_bytes() == b"an earlier run's log"
+    assert log.read_bytes()[:8] == b"\x89MCAP0\r\n"  # (its own log, closed)
 
 
 @pytest.mark.parametrize("study, args, says", [
@@ -485,20 +529,27 @@ def test_a_process_waiting_for_its_router_says_so_and_replay_takes_connect_timeo
 
 @pytest.mark.usefixtures("sigint_handled")
 def test_ctrl_c_on_a_command_of_the_app_is_one_line_naming_the_partial_run(tmp_path):
-    import os
-    import signal
-    import time
-
     long = tmp_path / "long.toml"  # (a run of hours: it is interrupted long before its end)
     long.write_text(Path("scenarios/line.toml").read_text().replace("rounds = 2", "rounds = 100000"))
     out = tmp_path / "run"
     p = subprocess.Popen(mrta_argv(["mrta", "run", str(long), "--transport", "inproc", "--quiet", "--out", str(out)]),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # (the run is going once its log is open)
+    _ctrl_c_once(p, lambda: (out / "run.mcap").exists(), f"run: interrupted; the partial run is in {out}")
+
+
+def _ctrl_c_once(p: subprocess.Popen, ready, last_line: str) -> None:
+    """Ctrl-C (SIGINT to the process group of ``p``, started with start_new_session) once
+    ``ready()``, then ``p`` ends with exit code 130 and ``last_line``."""
+    import os
+    import signal
+    import time
+
     try:
         deadline = time.monotonic() + 60
-        while not (out / "run.mcap").exists():  # (the run is going once its log is open)
+        while not ready():
             assert p.poll() is None and time.monotonic() < deadline, p.communicate()
-            time.sleep(0.05)
+            time.sleep(0.01)
         os.killpg(p.pid, signal.SIGINT)  # (what Ctrl-C does: the whole foreground group)
         _out, err = p.communicate(timeout=60)
     finally:
@@ -506,7 +557,7 @@ def test_ctrl_c_on_a_command_of_the_app_is_one_line_naming_the_partial_run(tmp_p
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
     assert p.returncode == 130 and "Traceback" not in err, err
-    assert err.strip().splitlines()[-1] == f"run: interrupted; the partial run is in {out}", err
+    assert err.strip().splitlines()[-1] == last_line, err
 
 
 def test_the_bench_table_reads_whole_at_80_columns(monkeypatch):
@@ -530,3 +581,42 @@ def test_the_bench_table_reads_whole_at_80_columns(monkeypatch):
     for label, _key, _fmt in bench.FIGURES:  # every figure named whole, on one line
         assert any(label in ln for ln in lines), (label, res.output)
     assert any("zenoh" in ln and "inproc" in ln for ln in lines), res.output
+
+
+@pytest.mark.usefixtures("sigint_handled")
+@pytest.mark.parametrize("command", ["node", "record"])
+def test_ctrl_c_while_a_process_waits_for_its_router_ends_it(tmp_path, command):
+    # opening the session retried the endpoint for the whole --connect-timeout inside Zenoh,
+    # without returning to Python: Ctrl-C was acted on only when it gave up (here 300 s)
+
+    port = free_port()
+    argv = ["mrta", command, "scenarios/line.toml", "--connect", f"tcp/127.0.0.1:{port}", "--connect-timeout", "300"]
+    argv += ["--id", "0"] if command == "node" else ["--run", "r", "--out", str(tmp_path / "r.mcap")]
+    p = subprocess.Popen(mrta_argv(argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    first = p.stderr.readline()  # (it says it waits, then opens the session)
+    assert first.startswith(f"{command}: waiting up to 300 s for a router"), first
+
+    def opening() -> bool:  # (Zenoh's runtime thread, app-0, comes with zenoh.open)
+        names = []
+        for t in Path(f"/proc/{p.pid}/task").glob("*/comm"):
+            try:
+                names.append(t.read_text().strip())
+            except OSError:
+                pass
+        return any(n.startswith("app-") for n in names)
+
+    _ctrl_c_once(p, opening, f"{command}: interrupted")
+
+
+def test_a_recorder_that_cannot_connect_leaves_the_log_at_its_out_as_it_was(tmp_path):
+    # it used to keep the log aside (y.mcap.1) before it tried the router, then fail, leaving an
+    # empty log in its place: a compose recorder restarting in a loop pushed the run's log away
+    log_ = tmp_path / "y.mcap"
+    log_.write_bytes(b"the run's log")
+    for _ in range(2):
+        p = run_mrta("record", "scenarios/line.toml", "--connect", f"tcp/127.0.0.1:{free_port()}",
+                     "--connect-timeout", "1", "--run", "r", "--out", str(log_))
+        _one_line_error(p, "no router answers at")
+    assert log_.read_bytes() == b"the run's log"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["y.mcap"]

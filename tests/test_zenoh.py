@@ -458,6 +458,62 @@ def test_robots_in_lockstep_stop_when_a_deployments_router_goes(tmp_path, scenar
     assert "went away during the run" in (tmp_path / "recorder.log").read_text(errors="replace")
 
 
+@pytest.mark.parametrize("case", ["same id twice", "another scenario"])
+def test_robots_refuse_a_run_with_two_processes_as_one_robot_or_two_scenarios(tmp_path, scenario_file, case):
+    # a deployment given robot 2's --id twice, or robot 3 another scenario: both ran, without a
+    # word (only replay --verify found the forged-looking records of the two robots 2; the other
+    # scenario's robot stalled the others until their timeouts). Each robot now claims its id
+    # with its process and the scenario's digest (node.transport.zenoh_bus._claim_problem), and
+    # a run whose claims disagree is refused at the start barrier, in one line, exit code 2.
+    from .hosts import mrta_argv, start, wait_all
+
+    other = tmp_path / "other.toml"
+    other.write_text(scenario_file("line.toml", rounds=3).read_text())
+    path = scenario_file("line.toml", rounds=2)  # (the same file name: written after the other's copy)
+    sc = load(path)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run_id = "claims"
+    ids = list(range(sc.n)) + ([2] if case == "same id twice" else [])
+    router = start(mrta_argv(["mrta", "router", "--listen", endpoint]), log=tmp_path / "router.log")
+    procs = [start(mrta_argv(["mrta", "node", "--id", str(k), str(other if case == "another scenario" and k == 3
+                                                                  else path), "--connect", endpoint, "--run", run_id]),
+                   log=tmp_path / f"robot-{i}.log") for i, k in enumerate(ids)]
+    try:
+        seen: set[str] = set()
+        everyone = threading.Event()
+
+        def on_claim(sample):
+            if sample.kind == zenoh.SampleKind.PUT:
+                seen.add(str(sample.key_expr))
+                if len(seen) == len(ids):
+                    everyone.set()
+
+        # the recorder, without which no robot starts, only once every claim is out
+        with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
+            sub = s.liveliness().declare_subscriber(f"mrta/{run_id}/claim/**", on_claim, history=True)
+            assert everyone.wait(120), f"{len(seen)} claims of {len(ids)}"
+            sub.undeclare()
+        recorder = start(mrta_argv(["mrta", "record", str(path), "--connect", endpoint, "--run", run_id,
+                                    "--out", str(tmp_path / "run.mcap")]), log=tmp_path / "recorder.log")
+        codes = wait_all(procs, 120)
+        wait_all([recorder], 60)
+    finally:
+        for p in procs + [router]:
+            if p.poll() is None:
+                p.kill()
+        router.terminate()
+        wait_all([router], 30)
+    says = "two processes claim robot 2" if case == "same id twice" else "robot 3 runs another scenario"
+    assert codes == [2] * len(ids), codes
+    for i, k in enumerate(ids):
+        text = (tmp_path / f"robot-{i}.log").read_text(errors="replace")
+        if case == "another scenario" and k == 3:
+            says_here = "runs another scenario than this one"
+        else:
+            says_here = says
+        assert says_here in text, text
+
+
 def _marked(marker: str) -> list[int]:
     """Processes whose environment holds MRTA_TEST_MARK=marker."""
     import os

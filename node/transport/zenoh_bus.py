@@ -52,7 +52,7 @@ from ..wire import Malformed, decode_json, decode_pose, decode_result, encode_js
 
 log = logging.getLogger(__name__)
 
-AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN, SETTLE = range(10)
+AIR, ALIVE, GONE, ACK, MSG, POSE, HISTORY, GRANT, PLAN, SETTLE, CLAIM = range(11)
 HISTORY_RETRY_S = 0.5  # a gap not filled this long is asked for again
 # The main thread never sleeps longer than this at once: a signal (Ctrl-C, SIGTERM) the kernel
 # hands to one of Zenoh's threads instead only marks Python's handler as pending, and the main
@@ -150,11 +150,47 @@ def _conf_value(conf: zenoh.Config, key: str):
         return None
 
 
+def _open(conf: zenoh.Config):
+    """``zenoh.open`` on a thread of its own, joined a slice at a time: it retries a router that
+    is not up for up to the connect timeout (60 s by default) without returning to Python, so
+    Ctrl-C was seen only once it gave up. A session that opens after the caller was interrupted
+    is closed there."""
+    box: dict = {}
+
+    def opening() -> None:
+        try:
+            session = zenoh.open(conf)
+        except BaseException as e:
+            box["error"] = e
+            return
+        with lock:
+            if box.get("abandoned"):
+                session.close()
+            else:
+                box["session"] = session
+
+    lock = threading.Lock()
+    t = threading.Thread(target=opening, name="zenoh-open", daemon=True)
+    t.start()
+    try:
+        while t.is_alive():
+            t.join(SIGNALS_EVERY_S)
+    except BaseException:
+        with lock:
+            box["abandoned"] = True
+            if "session" in box:
+                box["session"].close()
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["session"]
+
+
 def open_session(conf: zenoh.Config):
     """``zenoh.open`` with errors for people: no endpoint, nobody listening, a login refused, a
     port in use (one line each, naming what to do; callers exit 2)."""
     try:
-        return zenoh.open(conf)
+        return _open(conf)
     except zenoh.ZError as e:
         msg = str(e)
         connect = [c for c in (_conf_value(conf, "connect/endpoints") or []) if isinstance(c, str)]
@@ -222,6 +258,36 @@ def _later(put, item: tuple) -> None:
     t = threading.Timer(GONE_GRACE_S, put, (item,))
     t.daemon = True
     t.start()
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """What every robot of a run must agree on, hashed: the physics, the protocol, the fleet, where
+    the robots start, the tasks and the faults (not file names or paths, which differ between
+    hosts that hold the same files)."""
+    import hashlib
+
+    what = (sc.seed, sc.protocol, sc.n, sc.radio, sc.chaos, sc.allocation, sc.netflood, sc.membership, sc.faults,
+            tuple(sc.positions()), tuple(sc.task_list() or ()))
+    return hashlib.sha256(repr(what).encode()).hexdigest()[:16]
+
+
+def _claim_problem(key: str, node: int, digest: str, zid: str, claims: dict[int, set[str]]) -> str | None:
+    """A robot's claim (``claim/<k>/<digest>/<zid>``, one liveliness token per robot process)
+    seen at the start barrier: what is wrong with the run, or None. Liveliness tokens of one key
+    from two processes are one token to a subscriber, so ``alive/robot/<k>`` cannot show two
+    processes started as robot k; a claim names its process."""
+    parts = key.rsplit("/", 4)
+    if len(parts) != 5 or parts[1] != "claim" or not parts[2].isdigit():
+        return None
+    k, dg, z = int(parts[2]), parts[3], parts[4]
+    if dg != digest:
+        return (f"robot {k} runs another scenario than this one (digest {dg}, here {digest}): every robot of a "
+                "run must be given the same scenario, --robots, --seed, --strategy, --tasks and --pattern")
+    claims.setdefault(k, set()).add(z)
+    if len(claims[k]) > 1:
+        return (f"two processes claim robot {k}" + (" (this one and another)" if k == node and z != zid else "")
+                + ": every robot of a run needs its own --id")
+    return None
 
 
 def _wait_start(inbox: "_Inbox", expected: set[str], timeout_s: float, on_item, stop=lambda: False) -> None:
@@ -609,6 +675,17 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                         inbox.control((HISTORY, j, reply.ok.payload.to_bytes()))
 
                 session.get(f"{prefix}/history/{j}?from={start}", on_reply, timeout=10.0)
+        # The claim of this process to be robot `node` (see _claim_problem), before its robot
+        # token, and the claims of its own id and of its neighbours, before any other token: a
+        # router answers a session's declarations in order, so whoever sees a token has seen its
+        # robot's claim. (Every robot's claims cost 250 robots 8 s more start-up, 10 -> 18 s:
+        # each robot then took 250 tokens. A robot at odds with the run is found by its
+        # neighbours and by itself.)
+        digest, zid, claims = scenario_digest(scenario), str(session.info.zid()), {}
+        claim = session.liveliness().declare_token(f"{prefix}/claim/{node}/{digest}/{zid}")
+        claim_subs = [] if rejoin else [session.liveliness().declare_subscriber(
+            f"{prefix}/claim/{j}/**", lambda s: inbox.control((CLAIM, str(s.key_expr), None))
+            if s.kind == zenoh.SampleKind.PUT else None, history=True) for j in sorted({node, *scenario.interferers_of(node)})]
         subs.append(session.liveliness().declare_subscriber(
             f"{prefix}/alive/**",
             lambda s: inbox.control((ALIVE if s.kind == zenoh.SampleKind.PUT else GONE, str(s.key_expr), None)),
@@ -649,7 +726,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         recorder_key = _alive_key(prefix, "recorder")
         launcher_key = _alive_key(prefix, "launcher")
         state = {"acked": False, "recorder": True, "bad_poses": 0, "launcher": False, "launcher_gone": False,
-                 "router_gone": False, "started": False}
+                 "router_gone": False, "started": False, "refused": None}
         had_router = bool(list(session.info.routers_zid()))
         doubtful: set[int] = set()  # robots whose tokens went less than GONE_GRACE_S ago
 
@@ -668,6 +745,9 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
             kind, a, b = item
             if kind == AIR:
                 robot.receive_air(a, b)
+            elif kind == CLAIM:
+                if not state["started"] and not state["refused"]:
+                    state["refused"] = _claim_problem(a, node, digest, zid, claims)
             elif kind == GONE and bus_gone():
                 pass
             elif kind == GONE:
@@ -738,12 +818,20 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         else:
             token = session.liveliness().declare_token(_alive_key(prefix, f"robot/{node}"))
             try:
+                # (a robot that found the claims at odds waits on: leaving at once, it took its
+                # claim away before later robots could see it, and they waited out the barrier)
                 _wait_start(inbox, _expected_tokens(prefix, scenario.n), start_timeout_s, handle,
                             stop=lambda: state["launcher_gone"])
+                if state["refused"]:
+                    raise StartTimeout(state["refused"])
             except StartTimeout as e:
-                log.error("robot %d: %s", node, e)
+                log.error("robot %d: %s", node, state["refused"] or e)
                 token.undeclare()
-                return 3
+                for c in claim_subs + [claim]:
+                    c.undeclare()
+                return 2 if state["refused"] else 3
+            for c in claim_subs:
+                c.undeclare()
         # (machine and Python, not zenoh's version: importlib.metadata is kept out of robot start-up)
         log.info("robot %d: %s run %s: %d neighbours, %d rounds (%s, Python %s)", node,
                  "rejoined" if rejoin else "started", run_id, len(robot.neighbours), scenario.chaos.rounds,
@@ -816,6 +904,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         gc.enable()
         inbox.close()
         token.undeclare()
+        claim.undeclare()
         for s in subs + list(inbox.channels.values()):
             s.undeclare()
     log.info("robot %d: %s at tick %d of %d; exit code %d", node, "finished" if robot.done else "stopped",
@@ -847,13 +936,15 @@ def _result_ok(data: bytes, scenario: Scenario, k: int) -> bool:
         return False
 
 
-def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, meta: dict[str, str]) -> int:
+def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, meta: dict[str, str],
+                 prepare=lambda: None) -> int:
     """Body of ``mrta record``: write every message of the run until every robot's process ended
-    (its liveliness token went: finished and acknowledged, or died)."""
+    (its liveliness token went: finished and acknowledged, or died). ``prepare()`` runs once the
+    session is open, before the file is made (``mrta record`` keeps an older log there aside:
+    a recorder that could not connect renamed it all the same, and left an empty log in its place)."""
     from ..recorder import McapRecorder  # not imported by robots: mcap pulls in importlib.metadata
 
     prefix = f"mrta/{run_id}"
-    rec = McapRecorder(out, scenario, {"run_id": run_id, **meta})
     q: queue.SimpleQueue = queue.SimpleQueue()
     stop = {"now": False}
 
@@ -861,10 +952,14 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
         stop["now"] = True
         q.put((None, None, None))
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     pending = set(range(scenario.n))
+    rec, old = None, {}
     try:
+        # (Ctrl-C while the session opens: an interrupt, as anywhere; from the file on, its end)
         with open_session(conf) as session:
+            old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+            prepare()
+            rec = McapRecorder(out, scenario, {"run_id": run_id, **meta})
             sub = session.declare_subscriber(
                 f"{prefix}/*/*", lambda s: q.put((MSG, str(s.key_expr), (s.payload.to_bytes(), time.time_ns()))))
             live = session.liveliness().declare_subscriber(
@@ -991,7 +1086,8 @@ def run_recorder(scenario: Scenario, run_id: str, conf: zenoh.Config, out: str, 
             absent.undeclare()
             launcher.undeclare()
     finally:
-        rec.finish()
+        if rec is not None:
+            rec.finish()
         for s, h in old.items():
             signal.signal(s, h)
     return 6 if stop.get("launcher_gone") or stop.get("router_gone") else 0
