@@ -503,15 +503,20 @@ def test_robots_refuse_a_run_with_two_processes_as_one_robot_or_two_scenarios(tm
                 p.kill()
         router.terminate()
         wait_all([router], 30)
-    says = "two processes claim robot 2" if case == "same id twice" else "robot 3 runs another scenario"
-    assert codes == [2] * len(ids), codes
+    # a robot watches the claims of its own id and of its neighbours: those that watch robot 2
+    # (3) refuse, the others start without them (refused robots are dead from the start to them)
+    odd = 2 if case == "same id twice" else 3
+    watchers = {k for k in range(sc.n) if odd in {k, *sc.interferers_of(k)}}
+    assert 0 < len(watchers) < sc.n
     for i, k in enumerate(ids):
         text = (tmp_path / f"robot-{i}.log").read_text(errors="replace")
-        if case == "another scenario" and k == 3:
-            says_here = "runs another scenario than this one"
+        if k not in watchers:
+            assert codes[i] == 0 and "claim robot" not in text and "another scenario" not in text, text
+        elif case == "same id twice":
+            assert codes[i] == 2 and "two processes claim robot 2" in text, text
         else:
-            says_here = says
-        assert says_here in text, text
+            assert codes[i] == 2 and ("runs another scenario than this one" if k == 3 else
+                                      "robot 3 runs another scenario") in text, text
 
 
 def _marked(marker: str) -> list[int]:
