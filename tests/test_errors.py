@@ -534,22 +534,22 @@ def test_ctrl_c_on_a_command_of_the_app_is_one_line_naming_the_partial_run(tmp_p
     out = tmp_path / "run"
     p = subprocess.Popen(mrta_argv(["mrta", "run", str(long), "--transport", "inproc", "--quiet", "--out", str(out)]),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    # (the run is going once its log is open)
-    _ctrl_c_once(p, lambda: (out / "run.mcap").exists(), f"run: interrupted; the partial run is in {out}")
+
+    def started() -> None:  # (its first line, which comes once the run's folder is known)
+        assert p.stderr.readline().startswith("line: 8 robots"), p.communicate()
+
+    _ctrl_c_once(p, started, f"run: interrupted; the partial run is in {out}")
 
 
-def _ctrl_c_once(p: subprocess.Popen, ready, last_line: str) -> None:
+def _ctrl_c_once(p: subprocess.Popen, wait, last_line: str) -> None:
     """Ctrl-C (SIGINT to the process group of ``p``, started with start_new_session) once
-    ``ready()``, then ``p`` ends with exit code 130 and ``last_line``."""
+    ``wait()`` has returned (it blocks until what it waits for has happened), then ``p`` ends
+    with exit code 130 and ``last_line``."""
     import os
     import signal
-    import time
 
     try:
-        deadline = time.monotonic() + 60
-        while not ready():
-            assert p.poll() is None and time.monotonic() < deadline, p.communicate()
-            time.sleep(0.01)
+        wait()
         os.killpg(p.pid, signal.SIGINT)  # (what Ctrl-C does: the whole foreground group)
         _out, err = p.communicate(timeout=60)
     finally:
@@ -589,6 +589,8 @@ def test_ctrl_c_while_a_process_waits_for_its_router_ends_it(tmp_path, command):
     # opening the session retried the endpoint for the whole --connect-timeout inside Zenoh,
     # without returning to Python: Ctrl-C was acted on only when it gave up (here 300 s)
 
+    import socket
+
     port = free_port()
     argv = ["mrta", command, "scenarios/line.toml", "--connect", f"tcp/127.0.0.1:{port}", "--connect-timeout", "300"]
     argv += ["--id", "0"] if command == "node" else ["--run", "r", "--out", str(tmp_path / "r.mcap")]
@@ -597,16 +599,13 @@ def test_ctrl_c_while_a_process_waits_for_its_router_ends_it(tmp_path, command):
     first = p.stderr.readline()  # (it says it waits, then opens the session)
     assert first.startswith(f"{command}: waiting up to 300 s for a router"), first
 
-    def opening() -> bool:  # (Zenoh's runtime thread, app-0, comes with zenoh.open)
-        names = []
-        for t in Path(f"/proc/{p.pid}/task").glob("*/comm"):
-            try:
-                names.append(t.read_text().strip())
-            except OSError:
-                pass
-        return any(n.startswith("app-") for n in names)
+    with socket.create_server(("127.0.0.1", port)) as mute:  # accepts, never answers as a router
+        mute.settimeout(60)
 
-    _ctrl_c_once(p, opening, f"{command}: interrupted")
+        def opening() -> None:  # (zenoh.open retries the endpoint: it is inside it once it connects)
+            mute.accept()[0].close()
+
+        _ctrl_c_once(p, opening, f"{command}: interrupted")
 
 
 def test_a_recorder_that_cannot_connect_leaves_the_log_at_its_out_as_it_was(tmp_path):

@@ -15,6 +15,26 @@ from node.transport.zenoh_bus import make_config
 pytestmark = pytest.mark.zenoh
 
 
+def _tokens(session, key: str, count: int, timeout_s: float = 120) -> set[str]:
+    """The liveliness tokens under ``key`` (those there already, and new ones) once ``count`` of
+    them have been seen, or ``timeout_s`` passed."""
+    seen: set[str] = set()
+    enough = threading.Event()
+
+    def on_token(sample):
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.add(str(sample.key_expr))
+            if len(seen) >= count:
+                enough.set()
+
+    sub = session.liveliness().declare_subscriber(key, on_token, history=True)
+    try:
+        enough.wait(timeout_s)
+    finally:
+        sub.undeclare()
+    return seen
+
+
 def _comparable(summary: dict) -> list[dict]:
     return summary["per_round"]
 
@@ -90,21 +110,11 @@ def test_malformed_air_records_are_counted_and_dropped(tmp_path, scenario_file):
     try:
         # a rogue client: once every robot is up (and so subscribed), garbage on robot 2's air
         # key; only then the recorder, without which no robot starts: the junk arrives first
-        up: set[str] = set()
-        everyone = threading.Event()
-
-        def on_alive(sample):
-            if sample.kind == zenoh.SampleKind.PUT:
-                up.add(str(sample.key_expr))
-                if len(up) == sc.n:
-                    everyone.set()
-
         with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as rogue:
-            sub = rogue.liveliness().declare_subscriber(f"mrta/{run_id}/alive/robot/*", on_alive, history=True)
-            assert everyone.wait(120), f"only {len(up)} robots came up"
+            up = _tokens(rogue, f"mrta/{run_id}/alive/robot/*", sc.n)
+            assert len(up) == sc.n, f"only {len(up)} robots came up"
             for junk in (b"garbage", b"\x93\x01\x02\x03", b"\xc1", b""):
                 rogue.put(f"mrta/{run_id}/air/{target}", junk, congestion_control=zenoh.CongestionControl.BLOCK)
-            sub.undeclare()
         procs.append(start(mrta_argv(["mrta", "record", str(path), "--connect", endpoint, "--run", run_id,
                                       "--out", str(mcap)]), log=tmp_path / "recorder.log"))
         codes = wait_all(procs)
@@ -479,20 +489,10 @@ def test_robots_refuse_a_run_with_two_processes_as_one_robot_or_two_scenarios(tm
                                                                   else path), "--connect", endpoint, "--run", run_id]),
                    log=tmp_path / f"robot-{i}.log") for i, k in enumerate(ids)]
     try:
-        seen: set[str] = set()
-        everyone = threading.Event()
-
-        def on_claim(sample):
-            if sample.kind == zenoh.SampleKind.PUT:
-                seen.add(str(sample.key_expr))
-                if len(seen) == len(ids):
-                    everyone.set()
-
         # the recorder, without which no robot starts, only once every claim is out
         with zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=60_000)) as s:
-            sub = s.liveliness().declare_subscriber(f"mrta/{run_id}/claim/**", on_claim, history=True)
-            assert everyone.wait(120), f"{len(seen)} claims of {len(ids)}"
-            sub.undeclare()
+            seen = _tokens(s, f"mrta/{run_id}/claim/**", len(ids))
+            assert len(seen) == len(ids), f"{len(seen)} claims of {len(ids)}"
         recorder = start(mrta_argv(["mrta", "record", str(path), "--connect", endpoint, "--run", run_id,
                                     "--out", str(tmp_path / "run.mcap")]), log=tmp_path / "recorder.log")
         codes = wait_all(procs, 120)
@@ -541,22 +541,29 @@ def test_sigterm_to_mrta_run_stops_every_process_and_closes_the_log(tmp_path, sc
     # Now it ends the run as Ctrl-C does: everything stops, the recorder closes its log.
     import signal
     import subprocess
-    import time
+    import sys
 
-    from .hosts import ENV, mrta_argv
+    from .hosts import ENV, REPO
 
     path = scenario_file("line.toml", rounds=400, period_ms=500, max_slots=100)
     out = tmp_path / "run"
     marker = f"sigterm-{when}-{tmp_path.name}"
-    proc = subprocess.Popen(mrta_argv(["mrta", "run", str(path), "--out", str(out), "--quiet"]),
-                            env={**ENV, "MRTA_TEST_MARK": marker}, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    port = free_port()  # (the embedded router's: `mrta run` has no option for it)
+    code = (f"import sys; import node.launcher; node.launcher.free_port = lambda: {port}; "
+            f"sys.argv = ['mrta', 'run', {str(path)!r}, '--out', {str(out)!r}, '--quiet']; "
+            "from node.entry import main; main()")
+    proc = subprocess.Popen([sys.executable, "-c", code], env={**ENV, "MRTA_TEST_MARK": marker}, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        # (a condition, polled: the first robot's log exists / says the run started)
-        log0 = out / "logs" / "robot-0.log"
-        deadline = time.monotonic() + 120
-        while not (log0.exists() and (when == "starting" or "started run" in log0.read_text(errors="replace"))):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read().decode()
-            time.sleep(0.01)
+        # starting: a robot process is up (its token); running: a robot's event came
+        with zenoh.open(make_config("client", connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_ms=60_000)) as s:
+            if when == "starting":
+                assert _tokens(s, "mrta/*/alive/robot/*", 1), "no robot came up"
+            else:
+                started = threading.Event()
+                sub = s.declare_subscriber("mrta/*/event/*", lambda sample: started.set())
+                assert started.wait(120), "the run never started"
+                sub.undeclare()
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
     finally:
