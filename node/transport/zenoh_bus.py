@@ -730,13 +730,17 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
         had_router = bool(list(session.info.routers_zid()))
         doubtful: set[int] = set()  # robots whose tokens went less than GONE_GRACE_S ago
 
-        def bus_gone() -> bool:
-            """Not deaths: the bus went (:func:`_cut_off`). Started by a launcher, its router went
+        def bus_bound() -> bool:
+            """Does the bus going end this robot's run? Started by a launcher, its router went
             with it; a robot in lockstep would otherwise run its remaining rounds alone and report
             them complete. A robot paced to the wall clock (robocars) carries on and takes its
             neighbours back when the router returns (their tokens come back), and so does every
             robot at the start barrier, where nothing has been lost yet."""
-            if not (state["started"] and (state["launcher"] or not realtime) and _cut_off(session, had_router)):
+            return state["started"] and (state["launcher"] or not realtime)
+
+        def bus_gone() -> bool:
+            """Not deaths: the bus went (:func:`_cut_off`), and that ends this robot's run."""
+            if not (bus_bound() and _cut_off(session, had_router)):
                 return False
             state["launcher_gone" if state["launcher"] else "router_gone"] = True
             return True
@@ -752,7 +756,7 @@ def run_robot(scenario: Scenario, node: int, run_id: str, conf: zenoh.Config, *,
                 pass
             elif kind == GONE:
                 k = _robot_of(a)
-                if k is not None and k != node and state["started"] and (state["launcher"] or not realtime):
+                if k is not None and k != node and bus_bound():  # (a death, or the bus going: see _cut_off)
                     if k not in doubtful:
                         doubtful.add(k)
                         _later(inbox.control, (SETTLE, k, None))
